@@ -1,0 +1,458 @@
+"""The ``nerfrl`` command line: parse, call a stage through the store, print.
+
+Heavy libraries (torch, mujoco) are imported inside the stages, never here, so ``nerfrl --help``
+and ``nerfrl ls`` answer at once.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import shutil
+import sys
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Annotated, Any
+
+import typer
+from rich.console import Console
+from rich.table import Table
+from rich.tree import Tree
+
+from nerfrl import stages
+from nerfrl.stages import ConfigError, Stage
+from nerfrl.store import Artifact, Store, StoreError, dir_size, resolve_root
+
+app = typer.Typer(
+    help="Reinforcement learning with NeRF-supervised state representations.",
+    no_args_is_help=True,
+    pretty_exceptions_enable=False,
+    add_completion=False,
+)
+out = Console(highlight=False, soft_wrap=True)
+err = Console(stderr=True, highlight=False, soft_wrap=True)
+
+
+@dataclass
+class State:
+    store: Path
+    debug: bool = False
+    quiet: bool = False
+
+
+state = State(store=resolve_root())
+
+
+@app.callback()
+def _global(
+    store: Annotated[
+        Path | None, typer.Option(help="Artifact store root [default: $NERFRL_STORE or ./artifacts]")
+    ] = None,
+    debug: Annotated[bool, typer.Option("--debug", help="Show tracebacks.")] = False,
+    quiet: Annotated[bool, typer.Option("--quiet", help="Print only results.")] = False,
+) -> None:
+    state.store = resolve_root(store)
+    state.debug = debug
+    state.quiet = quiet
+
+
+def _store(writable: bool = False) -> Store:
+    s = Store(state.store)
+    s.check(writable=writable)
+    return s
+
+
+def _say(msg: str) -> None:
+    if not state.quiet:
+        err.print(msg)
+
+
+# ---- running stages -------------------------------------------------------------------------
+def _resolve_input(
+    store: Store, slot: str, upstream: str, ref: str | None, env: str | None = None
+) -> Artifact:
+    """An explicit id, else the newest complete upstream artifact (of ``env`` if given)."""
+    if ref is not None:
+        a = store.get(ref)
+        if a.stage != upstream:
+            raise StoreError(f"--{slot} {ref} is a {a.stage} artifact; expected a {upstream} one")
+        return a
+    a = store.newest(upstream, (lambda a: a.manifest.get("env") == env) if env else None)
+    if a is None:
+        where = f" for env {env!r}" if env else ""
+        raise StoreError(f"no {upstream} artifact{where} in {store.root}: run `nerfrl {upstream}`")
+    _say(f"using {upstream} {a.short} (newest{' for ' + env if env else ''}) as --{slot}")
+    return a
+
+
+def _run(
+    stage: Stage, cfg: Any, inputs: dict[str, Artifact], as_json: bool
+) -> Artifact:
+    store = _store(writable=True)
+    result = stage.run(store, cfg, inputs)
+    a = result.artifact
+    m = a.manifest
+    if result.reused:
+        _say(f"reused {a.id} (computed {m['created']}, took {m['wall_time_s']:.1f} s)")
+    else:
+        _say(f"built {stage.name} {a.id} in {m['wall_time_s']:.1f} s")
+        if m.get("metrics"):
+            _say("  " + ", ".join(f"{k}={_fmt(v)}" for k, v in m["metrics"].items()))
+    if as_json:
+        out.print_json(json.dumps(m))
+    else:
+        print(a.id)
+    return a
+
+
+def _fmt(v: Any) -> str:
+    return f"{v:.4g}" if isinstance(v, float) else str(v)
+
+
+JsonOpt = Annotated[bool, typer.Option("--json", help="Print the manifest instead of the id.")]
+PresetOpt = Annotated[str, typer.Option(help="Parameter preset: tiny (CPU, minutes) or paper.")]
+DeviceOpt = Annotated[str, typer.Option(help="auto, cpu or cuda.")]
+SeedOpt = Annotated[int | None, typer.Option(help="Random seed.")]
+
+
+@app.command()
+def collect(
+    env: Annotated[str, typer.Argument(help="Environment: mug, push or door.")],
+    views: Annotated[int | None, typer.Option(help="Camera views.")] = None,
+    res: Annotated[int | None, typer.Option(help="Image resolution (square).")] = None,
+    n: Annotated[int | None, typer.Option(help="Samples to collect.")] = None,
+    seed: SeedOpt = None,
+    single_shape: Annotated[bool, typer.Option(help="One fixed shape per env.")] = False,
+    perturbed_views: Annotated[bool, typer.Option(help="Add V perturbed views.")] = False,
+    workers: Annotated[int | None, typer.Option(help="Worker processes.")] = None,
+    preset: PresetOpt = "tiny",
+    as_json: JsonOpt = False,
+) -> None:
+    """Render an offline multi-view dataset (images, masks, cameras) of ENV."""
+    stage = stages.load("collect")
+    cfg = stage.make_config(
+        preset, env=env, views=views, res=res, n=n, seed=seed, workers=workers,
+        single_shape=single_shape or None, perturbed_views=perturbed_views or None,
+    )
+    _run(stage, cfg, {}, as_json)
+
+
+@app.command()
+def pretrain(
+    encoder: Annotated[str | None, typer.Option(help="image or field.")] = None,
+    decoder: Annotated[
+        str | None,
+        typer.Option(help="comp-nerf, global-nerf, comp-conv, global-conv, curl or multi-curl."),
+    ] = None,
+    data: Annotated[str | None, typer.Option(help="collect artifact id [default: newest].")] = None,
+    env: Annotated[str | None, typer.Option(help="Pick the newest dataset of this env.")] = None,
+    epochs: Annotated[int | None, typer.Option(help="Passes over the training set.")] = None,
+    batch: Annotated[int | None, typer.Option(help="Scenes per step.")] = None,
+    lr: Annotated[float | None, typer.Option(help="Adam learning rate.")] = None,
+    rays: Annotated[int | None, typer.Option(help="Rays per scene per step.")] = None,
+    samples: Annotated[int | None, typer.Option(help="Samples per ray.")] = None,
+    latent: Annotated[int | None, typer.Option(help="Latent size per object.")] = None,
+    seed: SeedOpt = None,
+    preset: PresetOpt = "tiny",
+    device: DeviceOpt = "auto",
+    as_json: JsonOpt = False,
+) -> None:
+    """Train an encoder with a NeRF, convolutional or contrastive objective."""
+    stage = stages.load("pretrain")
+    cfg = stage.make_config(
+        preset, encoder=encoder, decoder=decoder, epochs=epochs, batch=batch, lr=lr, rays=rays,
+        samples=samples, latent=latent, seed=seed, device=device,
+    )
+    store = _store()
+    inputs = {"data": _resolve_input(store, "data", "collect", data, env)}
+    _run(stage, cfg, inputs, as_json)
+
+
+@app.command()
+def freeze(
+    from_: Annotated[
+        str | None, typer.Option("--from", help="pretrain artifact id [default: newest].")
+    ] = None,
+    checkpoint: Annotated[str | None, typer.Option(help="best, last or an epoch.")] = None,
+    env: Annotated[str | None, typer.Option(help="Pick the newest pretrain of this env.")] = None,
+    device: DeviceOpt = "auto",
+    as_json: JsonOpt = False,
+) -> None:
+    """Freeze a trained encoder for RL (eval-mode weights + latent statistics)."""
+    stage = stages.load("freeze")
+    cfg = stage.make_config(None, checkpoint=checkpoint, device=device)
+    store = _store()
+    inputs = {"pretrain": _resolve_input(store, "from", "pretrain", from_, env)}
+    _run(stage, cfg, inputs, as_json)
+
+
+@app.command()
+def render(
+    id: Annotated[str, typer.Argument(help="pretrain artifact id (a NeRF decoder).")],
+    sample: Annotated[int | None, typer.Option(help="Dataset sample index.")] = None,
+    views: Annotated[
+        list[int] | None, typer.Option("--views", help="Input views to render [default: all].")
+    ] = None,
+    orbit: Annotated[bool, typer.Option(help="Also render an orbit GIF.")] = True,
+    device: DeviceOpt = "auto",
+    as_json: JsonOpt = False,
+) -> None:
+    """Render what a NeRF latent knows: input views, novel views, each object alone."""
+    stage = stages.load("render")
+    cfg = stage.make_config(
+        None, sample=sample, views=tuple(views) if views else None, orbit=orbit, device=device
+    )
+    store = _store()
+    inputs = {"pretrain": _resolve_input(store, "id", "pretrain", id)}
+    a = _run(stage, cfg, inputs, as_json)
+    _say(f"images in {a.path}")
+
+
+@app.command()
+def ppo(
+    encoder: Annotated[str | None, typer.Option(help="freeze artifact id.")] = None,
+    state_kind: Annotated[
+        str | None,
+        typer.Option("--state", help="keypoints, pose or random instead of an encoder."),
+    ] = None,
+    env: Annotated[str | None, typer.Option(help="mug, push or door.")] = None,
+    steps: Annotated[int | None, typer.Option(help="Environment steps.")] = None,
+    seed: SeedOpt = None,
+    n_envs: Annotated[int | None, typer.Option(help="Parallel environments.")] = None,
+    eval_every: Annotated[int | None, typer.Option(help="Steps between evaluations.")] = None,
+    eval_episodes: Annotated[int | None, typer.Option(help="Rollouts per evaluation.")] = None,
+    preset: PresetOpt = "tiny",
+    device: DeviceOpt = "auto",
+    as_json: JsonOpt = False,
+) -> None:
+    """Train PPO on frozen latents (or on expert keypoints / pose state)."""
+    stage = stages.load("ppo")
+    store = _store()
+    inputs: dict[str, Artifact] = {}
+    spec: dict[str, Any] = {}
+    if state_kind is None:
+        enc = _resolve_input(store, "encoder", "freeze", encoder, env)
+        inputs["encoder"] = enc
+        spec = _encoder_spec(enc)
+        if env is not None and spec.get("env") not in (None, env):
+            raise ConfigError(f"encoder {enc.short} was trained on {spec['env']}, not {env}")
+        env = spec.get("env", env)
+    elif encoder is not None:
+        raise ConfigError("give either --encoder or --state, not both")
+    cfg = stage.make_config(
+        preset, env=env, state=state_kind, steps=steps, seed=seed, n_envs=n_envs,
+        eval_every=eval_every, eval_episodes=eval_episodes, device=device,
+        **{k: spec[k] for k in ("views", "res", "single_shape") if k in spec},
+    )
+    _run(stage, cfg, inputs, as_json)
+
+
+def _encoder_spec(a: Artifact) -> dict[str, Any]:
+    """The input spec a frozen encoder expects (env, views, res, ...), read from its payload."""
+    p = a.path / "encoder.json"
+    try:
+        spec = json.loads(p.read_text()).get("spec", {})
+    except (OSError, json.JSONDecodeError) as e:
+        raise StoreError(f"frozen encoder {a.short} has no readable encoder.json ({e})") from e
+    if isinstance(spec.get("res"), list):
+        spec["res"] = spec["res"][0]
+    return spec
+
+
+@app.command("eval")
+def eval_(
+    policy: Annotated[str | None, typer.Option(help="ppo artifact id [default: newest].")] = None,
+    episodes: Annotated[int | None, typer.Option(help="Test rollouts.")] = None,
+    checkpoint: Annotated[str | None, typer.Option(help="best, last or a step.")] = None,
+    mask_perturb: Annotated[str | None, typer.Option(help="none, low or high.")] = None,
+    video: Annotated[int | None, typer.Option(help="Rollouts to save as GIF.")] = None,
+    seed: SeedOpt = None,
+    device: DeviceOpt = "auto",
+    as_json: JsonOpt = False,
+) -> None:
+    """Evaluate a policy: success rate with a confidence interval, optional GIFs."""
+    stage = stages.load("eval")
+    cfg = stage.make_config(
+        None, episodes=episodes, checkpoint=checkpoint, mask_perturb=mask_perturb,
+        video=video, seed=seed, device=device,
+    )
+    store = _store()
+    inputs = {"policy": _resolve_input(store, "policy", "ppo", policy)}
+    _run(stage, cfg, inputs, as_json)
+
+
+@app.command()
+def compare(
+    ids: Annotated[list[str] | None, typer.Argument(help="ppo artifact ids [default: all].")] = None,
+    out_dir: Annotated[Path | None, typer.Option("--out", help="Also copy plots here.")] = None,
+    as_json: JsonOpt = False,
+) -> None:
+    """Learning curves of several ppo runs grouped by method, with IQM tables."""
+    stage = stages.load("compare")
+    store = _store()
+    runs = [store.get(i) for i in ids] if ids else store.artifacts("ppo")
+    if not runs:
+        raise StoreError("no ppo artifacts to compare: run `nerfrl ppo` first")
+    bad = [a for a in runs if a.stage != "ppo"]
+    if bad:
+        raise StoreError(f"{bad[0].short} is a {bad[0].stage} artifact; compare takes ppo runs")
+    runs = sorted(set(runs), key=lambda a: a.id)
+    cfg = stage.make_config(None)
+    a = _run(stage, cfg, {f"runs.{i}": r for i, r in enumerate(runs)}, as_json)
+    if out_dir is not None:
+        out_dir.mkdir(parents=True, exist_ok=True)
+        for f in a.path.iterdir():
+            if f.suffix in {".png", ".svg", ".pdf", ".csv", ".md"}:
+                shutil.copy2(f, out_dir / f.name)
+        _say(f"plots copied to {out_dir}")
+
+
+# ---- store commands ---------------------------------------------------------------------------
+@app.command("ls")
+def ls_(
+    stage: Annotated[str | None, typer.Option(help="Only this stage.")] = None,
+    as_json: Annotated[bool, typer.Option("--json", help="Machine-readable output.")] = False,
+) -> None:
+    """List complete artifacts."""
+    store = _store()
+    if stage is not None and stage not in stages.STAGES and not (store.root / stage).is_dir():
+        raise ConfigError(f"unknown stage {stage!r}; valid: {', '.join(stages.STAGES)}")
+    rows = [(a, a.manifest) for a in store.artifacts(stage)]
+    if as_json:
+        out.print_json(json.dumps([m for _, m in rows]))
+        return
+    table = Table(title=f"{len(rows)} artifacts in {store.root}")
+    for col in ("id", "stage", "params", "created", "size"):
+        table.add_column(col)
+    for a, m in rows:
+        table.add_row(a.short, a.stage, _key_params(a.stage, m), m.get("created", "?"),
+                      _human(dir_size(a.path)))
+    out.print(table)
+
+
+def _key_params(stage: str, m: dict[str, Any]) -> str:
+    try:
+        keys = stages.load(stage).summary if stage in stages.STAGES else ()
+    except ImportError:
+        keys = ()
+    params = m.get("params", {})
+    keys = keys or tuple(sorted(params))[:4]
+    return " ".join(f"{k}={params[k]}" for k in keys if k in params and params[k] is not None)
+
+
+def _human(n: float) -> str:
+    for unit in ("B", "KB", "MB", "GB"):
+        if n < 1024 or unit == "GB":
+            return f"{n:.0f} {unit}" if unit == "B" else f"{n:.1f} {unit}"
+        n /= 1024
+    raise AssertionError("unreachable")
+
+
+@app.command()
+def show(
+    id: Annotated[str, typer.Argument(help="Artifact id or unique prefix (>= 6 hex).")],
+    as_json: Annotated[bool, typer.Option("--json", help="Print the manifest as JSON.")] = False,
+) -> None:
+    """Show an artifact's manifest and its lineage back to the dataset."""
+    store = _store()
+    a = store.get(id)
+    m = a.manifest
+    if as_json:
+        out.print_json(json.dumps(m))
+        return
+    out.print(f"[bold]{a.stage}[/bold] {a.id}")
+    out.print(f"  created {m.get('created')} on {m.get('host')}, took {m.get('wall_time_s')} s")
+    out.print("  params  " + json.dumps(m.get("params", {}), sort_keys=True))
+    if m.get("runtime"):
+        out.print("  runtime " + json.dumps(m["runtime"], sort_keys=True))
+    if m.get("metrics"):
+        out.print("  metrics " + json.dumps(m["metrics"], sort_keys=True))
+    out.print(f"  files   {len(m.get('files', []))}, {_human(dir_size(a.path))}")
+    tree = Tree(f"{a.stage} {a.short}")
+    _lineage(store, m, tree)
+    out.print(tree)
+
+
+def _lineage(store: Store, m: dict[str, Any], node: Tree) -> None:
+    for slot, id in sorted(m.get("inputs", {}).items()):
+        parent = next((a for a in store.artifacts() if a.id == id), None)
+        if parent is None:
+            node.add(f"{slot}: {id[:12]} [red](missing)[/red]")
+            continue
+        child = node.add(f"{slot}: {parent.stage} {parent.short} {_key_params(parent.stage, parent.manifest)}")
+        _lineage(store, parent.manifest, child)
+
+
+@app.command()
+def verify(
+    id: Annotated[str | None, typer.Argument(help="Artifact to check [default: all].")] = None,
+) -> None:
+    """Re-hash payload files against their manifests; exit 1 on any mismatch."""
+    store = _store()
+    targets = [store.get(id)] if id else store.artifacts()
+    bad = 0
+    for a in targets:
+        problems = store.verify(a)
+        for p in problems:
+            out.print(f"{a.stage}/{a.short}: {p}")
+        bad += bool(problems)
+    if bad:
+        out.print(f"{bad} of {len(targets)} artifacts failed verification")
+        raise typer.Exit(1)
+    out.print(f"{len(targets)} artifacts verified")
+
+
+@app.command()
+def rm(
+    id: Annotated[str, typer.Argument(help="Artifact id or unique prefix.")],
+    force: Annotated[bool, typer.Option(help="Remove even if others depend on it.")] = False,
+) -> None:
+    """Remove an artifact (refused while other artifacts use it, unless --force)."""
+    store = _store(writable=True)
+    a = store.get(id)
+    store.remove(a, force=force)
+    out.print(f"removed {a.stage}/{a.id}")
+
+
+@app.command()
+def gc(
+    dry_run: Annotated[bool, typer.Option(help="Only list what would go.")] = False,
+) -> None:
+    """Remove .tmp leftovers of stages that died."""
+    store = _store(writable=not dry_run)
+    dead = store.leftovers()
+    for d in dead:
+        out.print(("would remove " if dry_run else "removed ") + str(d.relative_to(store.root)))
+        if not dry_run:
+            shutil.rmtree(d, ignore_errors=True)
+    out.print(f"{len(dead)} leftovers{' (dry run)' if dry_run else ''}")
+
+
+# ---- entry point ------------------------------------------------------------------------------
+def main(argv: list[str] | None = None) -> int:
+    """Run the CLI; user errors print one line and exit 2, without a traceback."""
+    debug = "--debug" in (argv if argv is not None else sys.argv[1:]) or bool(
+        os.environ.get("NERFRL_DEBUG")
+    )
+    try:
+        app(args=argv, prog_name="nerfrl")
+    except SystemExit as e:  # typer exits with the command's code (2 for usage errors)
+        return e.code if isinstance(e.code, int) else int(e.code is not None)
+    except (StoreError, ValueError) as e:
+        if debug:
+            raise
+        err.print(f"error: {e}", markup=False)
+        return 2
+    except Exception as e:  # noqa: BLE001 - the one place that turns crashes into a line
+        if debug:
+            raise
+        err.print(
+            f"error: {type(e).__name__}: {e} (rerun with --debug for the traceback)", markup=False
+        )
+        return 1
+    return 0
+
+
+def entry() -> None:
+    """Console-script entry: exit with main()'s code."""
+    sys.exit(main())

@@ -1,0 +1,134 @@
+"""Dataset access: the Zarr group written by `collect` (CONTRACT.md), split, batches."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import torch
+import zarr
+from torch import Tensor
+
+
+@dataclass(frozen=True)
+class DataSpec:
+    """What an encoder trained on this data expects as input."""
+
+    env: str
+    objects: tuple[str, ...]
+    views: int
+    res: tuple[int, int]
+    workspace: tuple[tuple[float, float, float], tuple[float, float, float]]
+    perturbed: bool
+    n: int
+
+
+@dataclass(frozen=True)
+class Dataset:
+    """All arrays in memory (uint8 images / bool masks: a 10k-sample set fits in ~1 GB)."""
+
+    spec: DataSpec
+    images: np.ndarray  # uint8 [N, V, H, W, 3]
+    masks: np.ndarray  # bool [N, V, m, H, W]
+    cameras: np.ndarray  # float32 [N, V, 3, 4]
+    episode: np.ndarray  # int64 [N]
+    perturbed_images: np.ndarray | None = None
+    perturbed_masks: np.ndarray | None = None
+    perturbed_cameras: np.ndarray | None = None
+
+
+@dataclass(frozen=True)
+class Batch:
+    """Float tensors of B samples: images [B, V, H, W, 3] in [0, 1], masks [B, V, m, H, W],
+    cameras [B, V, 3, 4]; the perturbed_* views when the dataset has them."""
+
+    images: Tensor
+    masks: Tensor
+    cameras: Tensor
+    perturbed_images: Tensor | None = None
+    perturbed_masks: Tensor | None = None
+    perturbed_cameras: Tensor | None = None
+
+    @property
+    def target(self) -> Tensor:
+        """Reconstruction target I o M_tot: [B, V, H, W, 3]."""
+        return self.images * self.masks.amax(2)[..., None]
+
+
+def data_path(artifact: Path) -> Path:
+    """The Zarr group inside a collect artifact (or the group itself)."""
+    artifact = Path(artifact)
+    return artifact / "data.zarr" if (artifact / "data.zarr").exists() else artifact
+
+
+def read_spec(artifact: Path) -> DataSpec:
+    """Group attributes as a DataSpec."""
+    a = zarr.open_group(str(data_path(artifact)), mode="r").attrs
+    lo, hi = a["workspace"]
+    return DataSpec(
+        env=str(a["env"]),
+        objects=tuple(a["objects"]),
+        views=int(a["views"]),
+        res=(int(a["res"][0]), int(a["res"][1])),
+        workspace=(tuple(map(float, lo)), tuple(map(float, hi))),
+        perturbed=bool(a.get("perturbed_views", False)),
+        n=int(a["n"]),
+    )
+
+
+def load(artifact: Path) -> Dataset:
+    """Read the whole dataset into memory."""
+    g = zarr.open_group(str(data_path(artifact)), mode="r")
+    spec = read_spec(artifact)
+    extra = {}
+    if spec.perturbed and "perturbed_images" in g:
+        extra = {k: np.asarray(g[k][:]) for k in ("perturbed_images", "perturbed_masks",
+                                                 "perturbed_cameras")}  # fmt: skip
+    return Dataset(
+        spec=spec,
+        images=np.asarray(g["images"][:]),
+        masks=np.asarray(g["masks"][:]).astype(bool),
+        cameras=np.asarray(g["cameras"][:], dtype=np.float32),
+        episode=np.asarray(g["episode"][:], dtype=np.int64),
+        **extra,
+    )
+
+
+def split(episode: np.ndarray, val_fraction: float, seed: int) -> tuple[np.ndarray, np.ndarray]:
+    """Seeded train/val sample indices split by episode, so near-identical consecutive frames of
+    one trajectory never land on both sides. Keeps >= 1 episode in each side when possible."""
+    eps = np.unique(episode)
+    rng = np.random.default_rng(seed)
+    perm = rng.permutation(eps)
+    n_val = min(max(1, round(len(eps) * val_fraction)), len(eps) - 1) if len(eps) > 1 else 0
+    val_eps = perm[:n_val]
+    is_val = np.isin(episode, val_eps)
+    return np.flatnonzero(~is_val), np.flatnonzero(is_val)
+
+
+def epoch_batches(indices: np.ndarray, batch: int, rng: np.random.Generator) -> list[np.ndarray]:
+    """Shuffled batches covering every index once (the last one may be smaller)."""
+    perm = rng.permutation(indices)
+    return [perm[i : i + batch] for i in range(0, len(perm), batch)]
+
+
+def _t(x: np.ndarray | None, device: torch.device, scale: float | None = None) -> Tensor | None:
+    if x is None:
+        return None
+    t = torch.from_numpy(np.ascontiguousarray(x)).to(device)
+    return t.float() / scale if scale else t.float()
+
+
+def to_batch(ds: Dataset, idx: np.ndarray, device: torch.device | str = "cpu") -> Batch:
+    """Samples `idx` as float tensors on `device`."""
+    dev = torch.device(device)
+    pert = ds.perturbed_images is not None
+    return Batch(
+        images=_t(ds.images[idx], dev, 255.0),
+        masks=_t(ds.masks[idx], dev),
+        cameras=_t(ds.cameras[idx], dev),
+        perturbed_images=_t(ds.perturbed_images[idx], dev, 255.0) if pert else None,
+        perturbed_masks=_t(ds.perturbed_masks[idx], dev) if pert else None,
+        perturbed_cameras=_t(ds.perturbed_cameras[idx], dev) if pert else None,
+    )

@@ -1,0 +1,91 @@
+"""Per-image CNN encoder (paper eq. 6): ResNet-18 feature per masked view + camera."""
+
+from __future__ import annotations
+
+import torch
+from torch import Tensor, nn
+from torch.nn import functional as F
+
+from nerfrl.models.encoders.resnet import ResNet18
+
+
+def normalise_cameras(cameras: Tensor, res: tuple[int, int]) -> Tensor:
+    """Scale-free, resolution-free camera matrices for use as network input.
+
+    cameras: [..., 3, 4] -> [..., 12]. Rows 0/1 are divided by the image size (pixels -> image
+    fractions) and the whole matrix by the norm of its rotation's third row (P is defined up to
+    scale), so entries are O(1) for any camera.
+    """
+    h, w = res
+    scale = torch.tensor([1.0 / w, 1.0 / h, 1.0], device=cameras.device, dtype=cameras.dtype)
+    p = cameras * scale[:, None]
+    p = p / cameras[..., 2:3, :3].norm(dim=-1, keepdim=True).clamp_min(1e-8)
+    return p.flatten(-2)
+
+
+def select_masks(masks: Tensor, compositional: bool, use_masks: bool) -> Tensor:
+    """Per-object masks, or their union for global encoders, or all-ones when masks are unused.
+
+    masks: [B, V, m, H, W] -> [B, V, m', H, W] float, m' = m (compositional) or 1.
+    """
+    masks = masks.float()
+    if not use_masks:
+        return torch.ones_like(masks[:, :, :1])
+    return masks if compositional else masks.amax(2, keepdim=True)
+
+
+def mlp(sizes: list[int]) -> nn.Sequential:
+    """Linear layers with ReLU between them (none after the last)."""
+    layers: list[nn.Module] = []
+    for i, (a, b) in enumerate(zip(sizes[:-1], sizes[1:], strict=True)):
+        layers.append(nn.Linear(a, b))
+        if i < len(sizes) - 2:
+            layers.append(nn.ReLU())
+    return nn.Sequential(*layers)
+
+
+class ImageEncoder(nn.Module):
+    """z_j = h_MLP(mean_i g_MLP(E_CNN(I^i o M^i_j), K^i)) for every object j (global: union mask).
+
+    All objects x views x scenes go through one ResNet-18 call at `enc_res` pixels.
+    """
+
+    def __init__(
+        self,
+        objects: int,
+        res: tuple[int, int] | list[int],
+        latent: int = 64,
+        compositional: bool = True,
+        enc_res: int = 32,
+        views: tuple[int, ...] | list[int] | None = None,
+        use_masks: bool = True,
+        hidden: int = 256,
+    ) -> None:
+        super().__init__()
+        self.res = (int(res[0]), int(res[1]))
+        self.compositional = compositional
+        self.use_masks = use_masks
+        self.enc_res = enc_res
+        self.views = None if views is None else tuple(int(v) for v in views)
+        self.m_lat = objects if compositional else 1
+        self.k = latent if compositional else latent * objects
+        self.cnn = ResNet18()
+        self.g = mlp([ResNet18.feature_dim + 12, hidden, hidden])
+        self.h = mlp([hidden, hidden, self.k])
+
+    def forward(self, images: Tensor, masks: Tensor, cameras: Tensor) -> Tensor:
+        """images [B, V, H, W, 3] in [0, 1]; masks [B, V, m, H, W]; cameras [B, V, 3, 4]
+        -> latents [B, m', k].
+        """
+        if self.views is not None:
+            images, masks, cameras = (x[:, list(self.views)] for x in (images, masks, cameras))
+        m = select_masks(masks, self.compositional, self.use_masks)
+        b, v, mm, h, w = m.shape
+        x = (images[:, :, None] * m[..., None]).reshape(b * v * mm, h, w, 3).permute(0, 3, 1, 2)
+        if (h, w) != (self.enc_res, self.enc_res):
+            x = F.interpolate(x, size=(self.enc_res, self.enc_res), mode="area")
+        feats = self.cnn((x - 0.5).contiguous(memory_format=torch.channels_last))
+        feats = feats.reshape(b, v, mm, -1)
+        cams = normalise_cameras(cameras, self.res)[:, :, None].expand(b, v, mm, 12)
+        per_view = self.g(torch.cat([feats, cams], -1))
+        return self.h(per_view.mean(1))

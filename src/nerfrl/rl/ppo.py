@@ -1,0 +1,249 @@
+"""PPO wiring: vectorised environments in worker processes, the encoding wrapper, evaluation during
+training on fixed seeds, checkpoints and the learning curve.
+
+The chain (what a reader needs to see in one place):
+  env_fn() = Monitor(FilterObservation(env, featurizer.keys))       one per worker process
+  SubprocVecEnv([env_fn] * n_envs)   (DummyVecEnv for n_envs = 1)
+  EncodingVecEnv(venv, featurizer)                                   batched encode, main process
+  PPO("MlpPolicy", ...) with stable-baselines3 defaults (the paper changes none)
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import time
+from collections.abc import Callable
+from dataclasses import asdict, dataclass
+from pathlib import Path
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+from stable_baselines3 import PPO
+from stable_baselines3.common.callbacks import BaseCallback
+from stable_baselines3.common.monitor import Monitor
+from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv, VecEnv
+
+from nerfrl.rl.evaluate import EVAL_SEED_BASE, Act, random_actor, run_episodes, Summary
+from nerfrl.rl.wrapper import EncodingVecEnv, Featurizer
+
+EnvFn = Callable[[], gym.Env]
+TRAIN_SEED_STRIDE = 1000
+"""Training env j of run seed s starts from env seed 1000 s + j (all below EVAL_SEED_BASE)."""
+
+
+@dataclass(frozen=True)
+class NerfrlEnvFn:
+    """Picklable maker of one nerfrl environment, sending only the observation keys it needs."""
+
+    name: str
+    kwargs: tuple[tuple[str, Any], ...]
+    keys: tuple[str, ...]
+
+    def __call__(self) -> gym.Env:
+        import nerfrl.envs
+
+        return filtered(nerfrl.envs.make(self.name, **dict(self.kwargs)), self.keys)
+
+
+def filtered(env: gym.Env, keys: tuple[str, ...]) -> gym.Env:
+    """Keep only `keys` of the dict observation (less pickling between processes); Monitor on top."""
+    return Monitor(gym.wrappers.FilterObservation(env, list(keys)))
+
+
+def make_vec_env(env_fn: EnvFn, n_envs: int, start_method: str = "forkserver") -> VecEnv:
+    """Environments step in worker processes so the cores are busy while the main one encodes."""
+    if n_envs == 1:
+        return DummyVecEnv([env_fn])
+    return SubprocVecEnv([env_fn] * n_envs, start_method=start_method)
+
+
+@dataclass(frozen=True)
+class TrainSettings:
+    """What the training loop needs besides environments and features.
+
+    n_steps and batch_size are SB3's PPO knobs at their SB3 defaults; only tests shrink them.
+    """
+
+    steps: int
+    seed: int = 0
+    eval_every: int = 10_000
+    eval_episodes: int = 30
+    checkpoint_every: int = 50_000
+    n_steps: int = 2048
+    batch_size: int = 64
+
+
+@dataclass(frozen=True)
+class CurvePoint:
+    """One training-time evaluation: `episodes` counts training episodes finished so far."""
+
+    step: int
+    success_rate: float
+    mean_return: float
+    episodes: int
+    eval_episodes: int
+
+
+@dataclass(frozen=True)
+class Checkpoint:
+    step: int
+    path: str
+    success_rate: float
+
+
+@dataclass
+class TrainResult:
+    curve: list[CurvePoint]
+    checkpoints: list[Checkpoint]
+    steps: int
+    seconds: float
+    train_seconds: float
+
+    @property
+    def steps_per_s(self) -> float:
+        """Environment steps per second of training, evaluation time excluded."""
+        return self.steps / max(self.train_seconds, 1e-9)
+
+
+class _Progress:
+    """A rich progress bar that tests and pipes can silence."""
+
+    def __init__(self, total: int, show: bool) -> None:
+        self.show = show
+        if show:
+            from rich.progress import Progress
+
+            self.bar = Progress(transient=True)
+            self.task = self.bar.add_task("ppo", total=total)
+            self.bar.start()
+
+    def update(self, completed: int) -> None:
+        if self.show:
+            self.bar.update(self.task, completed=completed)
+
+    def close(self) -> None:
+        if self.show:
+            self.bar.stop()
+
+
+class EvalCheckpointCallback(BaseCallback):
+    """Evaluates on the fixed seeds every eval_every steps and saves a checkpoint every
+    checkpoint_every steps; every checkpoint carries the evaluation of its own step."""
+
+    def __init__(self, eval_env: VecEnv, s: TrainSettings, ckpt_dir: Path, bar: _Progress) -> None:
+        super().__init__()
+        self.eval_env, self.s, self.ckpt_dir, self.bar = eval_env, s, ckpt_dir, bar
+        self.curve: list[CurvePoint] = []
+        self.checkpoints: list[Checkpoint] = []
+        self.train_episodes = 0
+        self.eval_seconds = 0.0
+        self.next_eval = s.eval_every
+        self.next_ckpt = s.checkpoint_every
+
+    def evaluate(self) -> CurvePoint:
+        if self.curve and self.curve[-1].step == self.num_timesteps:
+            return self.curve[-1]
+        t = time.perf_counter()
+
+        def act(obs: np.ndarray) -> np.ndarray:
+            return self.model.predict(obs, deterministic=True)[0]
+
+        eps = run_episodes(self.eval_env, act, EVAL_SEED_BASE, self.s.eval_episodes)
+        summary = Summary.of(eps)
+        point = CurvePoint(self.num_timesteps, summary.success_rate, summary.mean_return,
+                           self.train_episodes, summary.episodes)
+        self.curve.append(point)
+        self.eval_seconds += time.perf_counter() - t
+        return point
+
+    def checkpoint(self) -> None:
+        point = self.evaluate()
+        path = self.ckpt_dir / f"step_{self.num_timesteps:09d}.zip"
+        self.model.save(path)
+        self.checkpoints.append(Checkpoint(self.num_timesteps, path.name, point.success_rate))
+
+    def _on_training_start(self) -> None:
+        self.evaluate()
+
+    def _on_step(self) -> bool:
+        self.train_episodes += int(np.sum(self.locals["dones"]))
+        if self.num_timesteps >= self.next_eval:
+            self.evaluate()
+            while self.next_eval <= self.num_timesteps:
+                self.next_eval += self.s.eval_every
+        if self.num_timesteps >= self.next_ckpt:
+            self.checkpoint()
+            while self.next_ckpt <= self.num_timesteps:
+                self.next_ckpt += self.s.checkpoint_every
+        self.bar.update(self.num_timesteps)
+        return True
+
+
+def train(
+    env_fn: EnvFn,
+    featurizer: Featurizer,
+    s: TrainSettings,
+    out_dir: Path,
+    n_envs: int = 2,
+    progress: bool = True,
+) -> TrainResult:
+    """PPO on features; writes checkpoints/ and returns the learning curve."""
+    t0 = time.perf_counter()
+    ckpt_dir = out_dir / "checkpoints"
+    ckpt_dir.mkdir(parents=True, exist_ok=True)
+    venv = EncodingVecEnv(make_vec_env(env_fn, n_envs), featurizer)
+    eval_env = EncodingVecEnv(make_vec_env(env_fn, n_envs), featurizer)
+    bar = _Progress(s.steps, progress)
+    try:
+        model = PPO("MlpPolicy", venv, n_steps=s.n_steps, batch_size=s.batch_size, seed=s.seed,
+                    device="cpu", verbose=0)
+        venv.seed(TRAIN_SEED_STRIDE * s.seed)
+        callback = EvalCheckpointCallback(eval_env, s, ckpt_dir, bar)
+        model.learn(total_timesteps=s.steps, callback=callback)
+        callback.checkpoint()
+    finally:
+        bar.close()
+        venv.close()
+        eval_env.close()
+    seconds = time.perf_counter() - t0
+    return TrainResult(callback.curve, callback.checkpoints, int(model.num_timesteps), seconds,
+                       seconds - callback.eval_seconds)
+
+
+def random_curve(env_fn: EnvFn, featurizer: Featurizer, s: TrainSettings, n_envs: int = 2) -> TrainResult:
+    """The reference curve of uniform random actions, evaluated at the same points as training."""
+    t0 = time.perf_counter()
+    eval_env = EncodingVecEnv(make_vec_env(env_fn, n_envs), featurizer)
+    steps = sorted({*range(0, s.steps, s.eval_every), s.steps})
+    curve = []
+    try:
+        for k, step in enumerate(steps):
+            act: Act = random_actor(eval_env, s.seed * TRAIN_SEED_STRIDE + k)
+            summary = Summary.of(run_episodes(eval_env, act, EVAL_SEED_BASE, s.eval_episodes))
+            curve.append(CurvePoint(step, summary.success_rate, summary.mean_return, 0,
+                                    summary.episodes))
+    finally:
+        eval_env.close()
+    seconds = time.perf_counter() - t0
+    return TrainResult(curve, [], s.steps, seconds, seconds)
+
+
+def write_curve(curve: list[CurvePoint], out_dir: Path) -> None:
+    """curve.csv and curve.json (the learning curve is part of the artifact)."""
+    rows = [asdict(p) for p in curve]
+    (out_dir / "curve.json").write_text(json.dumps(rows, indent=1))
+    with (out_dir / "curve.csv").open("w", newline="") as f:
+        writer = csv.DictWriter(f, fieldnames=list(rows[0]))
+        writer.writeheader()
+        writer.writerows(rows)
+
+
+def read_curve(run_dir: Path) -> list[CurvePoint]:
+    return [CurvePoint(**row) for row in json.loads((run_dir / "curve.json").read_text())]
+
+
+def best_checkpoint(checkpoints: list[Checkpoint]) -> Checkpoint:
+    """Highest training-time eval success (paper appendix); ties go to the later checkpoint."""
+    return max(checkpoints, key=lambda c: (c.success_rate, c.step))

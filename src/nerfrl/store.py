@@ -1,0 +1,343 @@
+"""Content-addressed artifact store.
+
+An artifact is a directory ``<root>/<stage>/<id>/`` holding a stage's payload and ``manifest.json``.
+Its id is the sha256 of canonical JSON of (stage, code version, parameters, input ids): no time,
+path or host enters it, so the same computation always lands in the same place and is reused.
+
+Publication is atomic: a stage writes into ``<root>/.tmp/<id>-<random>/`` and the directory is
+renamed into place only once its manifest is written. A directory under ``<root>/<stage>/`` is
+therefore always complete; a killed stage leaves only a ``.tmp`` leftover that ``gc`` removes.
+Concurrent builders of the same id serialise on an ``fcntl`` lock, so one computes and the others
+reuse its result.
+"""
+
+from __future__ import annotations
+
+import fcntl
+import hashlib
+import json
+import os
+import platform
+import secrets
+import shutil
+import socket
+import sys
+import time
+from collections.abc import Callable, Iterator, Mapping
+from contextlib import contextmanager
+from dataclasses import dataclass
+from datetime import UTC, datetime
+from importlib import metadata
+from pathlib import Path
+from typing import Any
+
+STORE_ENV = "NERFRL_STORE"
+DEFAULT_ROOT = Path("artifacts")
+MANIFEST = "manifest.json"
+MIN_PREFIX = 6
+_HEX = set("0123456789abcdef")
+
+
+class StoreError(Exception):
+    """A problem the user can fix (bad id, missing store, corrupt manifest): exit code 2."""
+
+
+def canonical_json(obj: Any) -> str:
+    """The one serialisation that enters ids: sorted keys, no whitespace, tuples as lists."""
+    return json.dumps(obj, sort_keys=True, separators=(",", ":"), ensure_ascii=False)
+
+
+def artifact_id(stage: str, version: int, params: Mapping[str, Any], inputs: Mapping[str, str]) -> str:
+    """sha256 hex of the stage, its code version, its parameters and its inputs' ids."""
+    key = {"stage": stage, "version": version, "params": dict(params), "inputs": dict(inputs)}
+    return hashlib.sha256(canonical_json(key).encode()).hexdigest()
+
+
+def file_sha256(path: Path) -> str:
+    h = hashlib.sha256()
+    with path.open("rb") as f:
+        for block in iter(lambda: f.read(1 << 20), b""):
+            h.update(block)
+    return h.hexdigest()
+
+
+def resolve_root(path: str | Path | None = None) -> Path:
+    """``--store`` wins, then ``$NERFRL_STORE``, then ``./artifacts``."""
+    if path is None:
+        path = os.environ.get(STORE_ENV) or DEFAULT_ROOT
+    return Path(path).expanduser().absolute()
+
+
+def _versions() -> dict[str, str]:
+    """Package versions read from metadata, so recording them imports nothing heavy."""
+    out = {"python": platform.python_version()}
+    for name in ("nerfrl", "torch", "mujoco", "numpy"):
+        try:
+            out[name] = metadata.version(name)
+        except metadata.PackageNotFoundError:
+            out[name] = "absent"
+    return out
+
+
+@dataclass(frozen=True)
+class Artifact:
+    """A complete artifact on disk."""
+
+    stage: str
+    id: str
+    path: Path
+
+    @property
+    def manifest(self) -> dict[str, Any]:
+        return read_manifest(self.path)
+
+    @property
+    def short(self) -> str:
+        return self.id[:12]
+
+
+def read_manifest(path: Path) -> dict[str, Any]:
+    file = path / MANIFEST
+    try:
+        return json.loads(file.read_text())
+    except json.JSONDecodeError as e:
+        raise StoreError(f"manifest {file} is not valid JSON ({e.msg} at line {e.lineno})") from e
+    except OSError as e:
+        raise StoreError(f"cannot read manifest {file}: {e.strerror}") from e
+
+
+@dataclass(frozen=True)
+class BuildResult:
+    artifact: Artifact
+    reused: bool
+
+
+class Store:
+    """The artifact store rooted at one directory."""
+
+    def __init__(self, root: Path) -> None:
+        self.root = Path(root)
+
+    # ---- checks -------------------------------------------------------------------------------
+    def check(self, writable: bool = False) -> None:
+        """Fail with one clear line when the store is missing (or, if asked, unwritable)."""
+        if not self.root.is_dir():
+            raise StoreError(
+                f"store {self.root} does not exist: create it, or pass --store PATH "
+                f"or set {STORE_ENV}"
+            )
+        if writable and not os.access(self.root, os.W_OK | os.X_OK):
+            raise StoreError(f"store {self.root} is not writable")
+
+    @property
+    def tmp(self) -> Path:
+        return self.root / ".tmp"
+
+    @property
+    def locks(self) -> Path:
+        return self.root / ".locks"
+
+    # ---- lookup -------------------------------------------------------------------------------
+    def path(self, stage: str, id: str) -> Path:
+        return self.root / stage / id
+
+    def find(self, stage: str, id: str) -> Artifact | None:
+        p = self.path(stage, id)
+        return Artifact(stage, id, p) if (p / MANIFEST).is_file() else None
+
+    def artifacts(self, stage: str | None = None) -> list[Artifact]:
+        """Every complete artifact (optionally of one stage), oldest first."""
+        if not self.root.is_dir():
+            return []
+        stages = [stage] if stage else sorted(
+            d.name for d in self.root.iterdir() if d.is_dir() and not d.name.startswith(".")
+        )
+        found = []
+        for s in stages:
+            d = self.root / s
+            if not d.is_dir():
+                continue
+            for a in d.iterdir():
+                if (a / MANIFEST).is_file():
+                    found.append(Artifact(s, a.name, a))
+        return sorted(found, key=lambda a: ((a.path / MANIFEST).stat().st_mtime, a.id))
+
+    def get(self, ref: str) -> Artifact:
+        """Resolve a full id or a unique prefix of at least six hex characters."""
+        ref = ref.strip().lower()
+        if len(ref) < MIN_PREFIX or not set(ref) <= _HEX or len(ref) > 64:
+            raise StoreError(
+                f"malformed artifact id {ref!r}: give {MIN_PREFIX} to 64 hex characters"
+            )
+        matches = [a for a in self.artifacts() if a.id.startswith(ref)]
+        if not matches:
+            raise StoreError(f"no artifact {ref!r} in store {self.root} (see `nerfrl ls`)")
+        if len(matches) > 1:
+            listed = ", ".join(f"{a.stage}/{a.short}" for a in matches)
+            raise StoreError(f"ambiguous id prefix {ref!r} matches {len(matches)}: {listed}")
+        return matches[0]
+
+    def newest(self, stage: str, where: Callable[[Artifact], bool] | None = None) -> Artifact | None:
+        candidates = [a for a in self.artifacts(stage) if where is None or where(a)]
+        return candidates[-1] if candidates else None
+
+    def dependents(self, artifact: Artifact) -> list[Artifact]:
+        """Artifacts that name this one among their inputs."""
+        return [
+            a for a in self.artifacts() if artifact.id in a.manifest.get("inputs", {}).values()
+        ]
+
+    # ---- building -----------------------------------------------------------------------------
+    @contextmanager
+    def lock(self, id: str) -> Iterator[None]:
+        """Exclusive per-id lock; the kernel drops it when its holder dies."""
+        self.locks.mkdir(parents=True, exist_ok=True)
+        with (self.locks / f"{id}.lock").open("a") as f:
+            fcntl.flock(f, fcntl.LOCK_EX)
+            try:
+                yield
+            finally:
+                fcntl.flock(f, fcntl.LOCK_UN)
+
+    def build(
+        self,
+        stage: str,
+        version: int,
+        params: Mapping[str, Any],
+        inputs: Mapping[str, Artifact],
+        fn: Callable[[Path], Mapping[str, Any]],
+        runtime: Mapping[str, Any] | None = None,
+        extra: Mapping[str, Any] | None = None,
+    ) -> BuildResult:
+        """Return the artifact for this computation, running ``fn(tmp_dir)`` only if it is absent.
+
+        ``runtime`` (device, workers, ...) is recorded but, by design, not part of the id;
+        ``extra`` adds top-level manifest fields (e.g. the env an artifact descends from).
+        """
+        input_ids = {slot: a.id for slot, a in inputs.items()}
+        id = artifact_id(stage, version, params, input_ids)
+        if (done := self.find(stage, id)) is not None:
+            return BuildResult(done, True)
+        self.check(writable=True)
+        with self.lock(id):
+            if (done := self.find(stage, id)) is not None:
+                return BuildResult(done, True)
+            self.tmp.mkdir(parents=True, exist_ok=True)
+            work = self.tmp / f"{id}-{secrets.token_hex(4)}"
+            work.mkdir()
+            (work / ".owner").write_text(
+                canonical_json({"pid": os.getpid(), "host": socket.gethostname()})
+            )
+            try:
+                start = time.time()
+                metrics = dict(fn(work) or {})
+                wall = time.time() - start
+                (work / ".owner").unlink()
+                manifest = {
+                    "stage": stage,
+                    "id": id,
+                    "version": version,
+                    "params": dict(params),
+                    "inputs": input_ids,
+                    "runtime": dict(runtime or {}),
+                    **dict(extra or {}),
+                    "files": _hash_files(work),
+                    "versions": _versions(),
+                    "created": datetime.now(UTC).isoformat(timespec="seconds"),
+                    "wall_time_s": round(wall, 3),
+                    "host": socket.gethostname(),
+                    "argv": sys.argv,
+                    "metrics": metrics,
+                }
+                _write_durable(work / MANIFEST, json.dumps(manifest, indent=2, default=str))
+                final = self.path(stage, id)
+                final.parent.mkdir(parents=True, exist_ok=True)
+                os.rename(work, final)
+                _fsync_dir(final.parent)
+            except BaseException:
+                shutil.rmtree(work, ignore_errors=True)
+                raise
+        return BuildResult(Artifact(stage, id, final), False)
+
+    # ---- maintenance ----------------------------------------------------------------------------
+    def verify(self, artifact: Artifact) -> list[str]:
+        """Re-hash every payload file; return a line per missing, changed or unlisted file."""
+        problems = []
+        listed = {f["path"]: f for f in artifact.manifest.get("files", [])}
+        for rel, f in listed.items():
+            p = artifact.path / rel
+            if not p.is_file():
+                problems.append(f"{rel}: missing")
+            elif p.stat().st_size != f["size"]:
+                problems.append(f"{rel}: size {p.stat().st_size} != {f['size']}")
+            elif file_sha256(p) != f["sha256"]:
+                problems.append(f"{rel}: sha256 mismatch")
+        for rel in sorted({f["path"] for f in _hash_files(artifact.path, hash=False)} - set(listed)):
+            problems.append(f"{rel}: not in manifest")
+        return problems
+
+    def remove(self, artifact: Artifact, force: bool = False) -> None:
+        users = self.dependents(artifact)
+        if users and not force:
+            listed = ", ".join(f"{a.stage}/{a.short}" for a in users)
+            raise StoreError(
+                f"{artifact.stage}/{artifact.short} is an input of {listed}; pass --force to remove"
+            )
+        # Rename first so a crash mid-delete never leaves a half-deleted "complete" artifact.
+        self.tmp.mkdir(parents=True, exist_ok=True)
+        doomed = self.tmp / f"{artifact.id}-rm{secrets.token_hex(4)}"
+        os.rename(artifact.path, doomed)
+        shutil.rmtree(doomed)
+
+    def leftovers(self) -> list[Path]:
+        """``.tmp`` directories whose builder is gone (nobody holds their id's lock)."""
+        if not self.tmp.is_dir():
+            return []
+        dead = []
+        for d in sorted(self.tmp.iterdir()):
+            id = d.name.split("-")[0]
+            lock = self.locks / f"{id}.lock"
+            if "-rm" in d.name or not lock.exists() or _lock_is_free(lock):
+                dead.append(d)
+        return dead
+
+
+def _lock_is_free(lock: Path) -> bool:
+    with lock.open("a") as f:
+        try:
+            fcntl.flock(f, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            return False
+        fcntl.flock(f, fcntl.LOCK_UN)
+        return True
+
+
+def _hash_files(root: Path, hash: bool = True) -> list[dict[str, Any]]:
+    files = []
+    for p in sorted(root.rglob("*")):
+        if p.is_file() and not (p.parent == root and p.name == MANIFEST):
+            rel = p.relative_to(root).as_posix()
+            entry: dict[str, Any] = {"path": rel, "size": p.stat().st_size}
+            if hash:
+                entry["sha256"] = file_sha256(p)
+            files.append(entry)
+    return files
+
+
+def _write_durable(path: Path, text: str) -> None:
+    with path.open("w") as f:
+        f.write(text)
+        f.flush()
+        os.fsync(f.fileno())
+
+
+def _fsync_dir(path: Path) -> None:
+    fd = os.open(path, os.O_RDONLY)
+    try:
+        os.fsync(fd)
+    finally:
+        os.close(fd)
+
+
+def dir_size(path: Path) -> int:
+    return sum(p.stat().st_size for p in path.rglob("*") if p.is_file())

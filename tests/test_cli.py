@@ -1,0 +1,187 @@
+"""The CLI's store commands and its error contract: one line, exit 2, no traceback, store intact."""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from nerfrl import stages
+from nerfrl.cli import main
+from nerfrl.store import Store
+from tests import toy_stages
+from tests.toy_stages import DoubleConfig, SourceConfig
+
+
+@pytest.fixture
+def store(tmp_path: Path) -> Store:
+    root = tmp_path / "store"
+    root.mkdir()
+    return Store(root)
+
+
+@pytest.fixture
+def built(store: Store) -> tuple:
+    s = toy_stages.load("toy_source").run(store, SourceConfig(n=2), {}).artifact
+    d = toy_stages.load("toy_double").run(store, DoubleConfig(), {"src": s}).artifact
+    return s, d
+
+
+def run(store: Store | Path, *args: str) -> tuple[int, str, str]:
+    """Run the CLI in-process; return (exit code, stdout, stderr)."""
+    import io
+    from contextlib import redirect_stderr, redirect_stdout
+
+    o, e = io.StringIO(), io.StringIO()
+    root = store.root if isinstance(store, Store) else store
+    with redirect_stdout(o), redirect_stderr(e):
+        code = main(["--store", str(root), *args])
+    return code, o.getvalue(), e.getvalue()
+
+
+def snapshot(root: Path) -> dict[str, bytes]:
+    return {str(p.relative_to(root)): p.read_bytes() for p in root.rglob("*") if p.is_file()}
+
+
+def test_cli_start_up_imports_no_torch_or_mujoco() -> None:
+    code = (
+        "import sys, nerfrl.cli, nerfrl.stages as s\n"
+        "for name in s.STAGES:\n"
+        "    try: s.load(name)\n"
+        "    except ImportError: pass\n"
+        "print(sorted(m for m in ('torch', 'mujoco', 'stable_baselines3', 'zarr') if m in sys.modules))"
+    )
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    assert out.stdout.strip() == "[]"
+
+
+def test_python_dash_m_works() -> None:
+    out = subprocess.run([sys.executable, "-m", "nerfrl", "--help"], capture_output=True, text=True)
+    assert out.returncode == 0
+    assert "collect" in out.stdout and "pretrain" in out.stdout and "ppo" in out.stdout
+
+
+def test_ls_and_json(store: Store, built: tuple) -> None:
+    s, d = built
+    code, out, _ = run(store, "ls")
+    assert code == 0 and s.short in out and d.short in out and "toy_double" in out
+    code, out, _ = run(store, "ls", "--json")
+    assert code == 0 and {m["id"] for m in json.loads(out)} == {s.id, d.id}
+
+
+def test_show_prints_lineage(store: Store, built: tuple) -> None:
+    s, d = built
+    code, out, _ = run(store, "show", d.id[:8])
+    assert code == 0 and d.id in out and f"src: toy_source {s.short}" in out
+    code, out, _ = run(store, "show", d.id[:8], "--json")
+    assert json.loads(out)["inputs"] == {"src": s.id}
+
+
+def test_verify_names_the_bad_file_and_exits_1(store: Store, built: tuple) -> None:
+    s, _ = built
+    assert run(store, "verify")[0] == 0
+    f = s.path / "chunk1.txt"
+    f.write_bytes(bytes([f.read_bytes()[0] ^ 1]) + f.read_bytes()[1:])
+    code, out, _ = run(store, "verify")
+    assert code == 1 and f"toy_source/{s.short}: chunk1.txt: sha256 mismatch" in out
+    assert run(store, "verify", s.id[:7])[0] == 1
+
+
+def test_rm_refuses_dependents_then_force(store: Store, built: tuple) -> None:
+    s, d = built
+    before = snapshot(store.root)
+    code, _, err = run(store, "rm", s.id[:8])
+    assert code == 2 and "input of toy_double" in err and "--force" in err
+    assert snapshot(store.root) == before
+    assert run(store, "rm", s.id[:8], "--force")[0] == 0
+    assert store.find("toy_source", s.id) is None and store.find("toy_double", d.id) is not None
+
+
+def test_gc_removes_leftovers_of_dead_builders(store: Store) -> None:
+    leftover = store.tmp / ("ab" * 32 + "-deadbeef")
+    leftover.mkdir(parents=True)
+    (leftover / "half.bin").write_bytes(b"x")
+    code, out, _ = run(store, "gc", "--dry-run")
+    assert code == 0 and "would remove" in out and leftover.exists()
+    code, out, _ = run(store, "gc")
+    assert code == 0 and "1 leftovers" in out and not leftover.exists()
+
+
+@pytest.mark.parametrize(
+    ("args", "message"),
+    [
+        (["show", "xyz"], "malformed artifact id 'xyz'"),
+        (["show", "abcdef12"], "no artifact 'abcdef12'"),
+        (["ls", "--stage", "nope"], "unknown stage 'nope'; valid: collect, pretrain"),
+        (["rm", "12345"], "malformed artifact id"),
+        (["freeze", "--from", "abcdef12"], "no artifact 'abcdef12'"),
+    ],
+)
+def test_user_errors_are_one_line_exit_2_and_change_nothing(
+    store: Store, built: tuple, args: list[str], message: str
+) -> None:
+    before = snapshot(store.root)
+    code, out, err = run(store, *args)
+    assert code == 2, (out, err)
+    assert message in err
+    assert "Traceback" not in err and len(err.strip().splitlines()) == 1
+    assert snapshot(store.root) == before
+
+
+def test_ambiguous_prefix_lists_matches(store: Store) -> None:
+    for id in ("abcdef01" + "0" * 56, "abcdef02" + "0" * 56):
+        p = store.root / "toy_source" / id
+        p.mkdir(parents=True)
+        (p / "manifest.json").write_text(json.dumps({"stage": "toy_source", "id": id}))
+    code, _, err = run(store, "show", "abcdef")
+    assert code == 2 and "ambiguous" in err and "abcdef01" in err and "abcdef02" in err
+
+
+def test_missing_store(tmp_path: Path) -> None:
+    code, _, err = run(tmp_path / "absent", "ls")
+    assert code == 2 and "does not exist" in err and "--store" in err
+    file_store = tmp_path / "a-file"
+    file_store.write_text("")
+    assert run(file_store, "ls")[0] == 2
+
+
+@pytest.mark.skipif(os.geteuid() == 0, reason="root writes anywhere")
+def test_unwritable_store(store: Store) -> None:
+    store.root.chmod(0o500)
+    try:
+        code, _, err = run(store, "gc")
+        assert code == 2 and "not writable" in err
+    finally:
+        store.root.chmod(0o700)
+
+
+def test_corrupt_manifest_is_a_clear_error(store: Store, built: tuple) -> None:
+    s, _ = built
+    (s.path / "manifest.json").write_text("{not json")
+    code, _, err = run(store, "ls")
+    assert code == 2 and "is not valid JSON" in err and str(s.path) in err
+
+
+def test_store_from_environment(store: Store, built: tuple, monkeypatch: pytest.MonkeyPatch) -> None:
+    monkeypatch.setenv("NERFRL_STORE", str(store.root))
+    import io
+    from contextlib import redirect_stdout
+
+    o = io.StringIO()
+    with redirect_stdout(o):
+        assert main(["ls", "--json"]) == 0
+    assert len(json.loads(o.getvalue())) == 2
+
+
+def test_debug_shows_the_traceback(store: Store) -> None:
+    with pytest.raises(Exception, match="malformed"):
+        run(store, "--debug", "show", "xyz")
+
+
+def test_unknown_stage_name() -> None:
+    with pytest.raises(stages.ConfigError, match="unknown stage 'nope'; valid: collect"):
+        stages.load("nope")
