@@ -20,8 +20,10 @@ def main() -> int:
         print(f"\n=== {script.name}", flush=True)
         if subprocess.run([sys.executable, str(script)]).returncode != 0:
             failed.append(script.name)
-    print(f"\n{len(scripts) - len(failed)} passed, {len(failed)} failed" + (
-        f": {', '.join(failed)}" if failed else ""))
+    print(
+        f"\n{len(scripts) - len(failed)} passed, {len(failed)} failed"
+        + (f": {', '.join(failed)}" if failed else "")
+    )
     return 1 if failed else 0
 
 

@@ -53,7 +53,8 @@ def test_cli_start_up_imports_no_torch_or_mujoco() -> None:
         "for name in s.STAGES:\n"
         "    try: s.load(name)\n"
         "    except ImportError: pass\n"
-        "print(sorted(m for m in ('torch', 'mujoco', 'stable_baselines3', 'zarr') if m in sys.modules))"
+        "heavy = ('torch', 'mujoco', 'stable_baselines3', 'zarr')\n"
+        "print(sorted(m for m in heavy if m in sys.modules))"
     )
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
     assert out.stdout.strip() == "[]"
@@ -166,7 +167,9 @@ def test_corrupt_manifest_is_a_clear_error(store: Store, built: tuple) -> None:
     assert code == 2 and "is not valid JSON" in err and str(s.path) in err
 
 
-def test_store_from_environment(store: Store, built: tuple, monkeypatch: pytest.MonkeyPatch) -> None:
+def test_store_from_environment(
+    store: Store, built: tuple, monkeypatch: pytest.MonkeyPatch
+) -> None:
     monkeypatch.setenv("NERFRL_STORE", str(store.root))
     import io
     from contextlib import redirect_stdout

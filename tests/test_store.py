@@ -22,16 +22,22 @@ import sys
 sys.path.insert(0, {root!r})
 from tests import toy_stages
 from nerfrl.store import Store
-r = toy_stages.load("toy_source").run(Store({store!r}), toy_stages.SourceConfig(n={n}, delay={delay}), {{}})
+cfg = toy_stages.SourceConfig(n={n}, delay={delay})
+r = toy_stages.load("toy_source").run(Store({store!r}), cfg, {{}})
 print(r.artifact.id, r.reused)
 """
 
 
-def _spawn(store: Path, n: int = 4, delay: float = 0.0, calls: Path | None = None) -> subprocess.Popen:
+def _spawn(
+    store: Path, n: int = 4, delay: float = 0.0, calls: Path | None = None
+) -> subprocess.Popen:
     env = {**os.environ, CALLS_ENV: str(calls)} if calls else dict(os.environ)
     code = BUILD_SCRIPT.format(root=str(ROOT), store=str(store), n=n, delay=delay)
     return subprocess.Popen(
-        [sys.executable, "-c", code], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+        [sys.executable, "-c", code],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
         env=env,
     )
 
@@ -65,7 +71,10 @@ def test_id_is_stable_across_processes() -> None:
         "print(artifact_id('collect', 1, {'n': 3, 'env': 'push'}, {'data': 'ab' * 32}))"
     )
     there = subprocess.run(
-        [sys.executable, "-c", code], capture_output=True, text=True, check=True,
+        [sys.executable, "-c", code],
+        capture_output=True,
+        text=True,
+        check=True,
         env={**os.environ, "PYTHONHASHSEED": "123"},
     ).stdout.strip()
     assert here == there
@@ -85,8 +94,12 @@ def test_id_is_stable_across_processes() -> None:
     ],
 )
 def test_id_changes_with_any_part(change: dict) -> None:
-    base = {"stage": "collect", "version": 1, "params": {"env": "push", "n": 3},
-            "inputs": {"data": "ab" * 32}}
+    base = {
+        "stage": "collect",
+        "version": 1,
+        "params": {"env": "push", "n": 3},
+        "inputs": {"data": "ab" * 32},
+    }
     assert artifact_id(**base) != artifact_id(**{**base, **change})
 
 
@@ -102,7 +115,11 @@ def test_default_fields_enter_the_id_and_runtime_fields_do_not(store: Store, cal
 def test_manifest_records_files_versions_and_metrics(store: Store) -> None:
     a = toy_stages.load("toy_source").run(store, SourceConfig(n=3), {}).artifact
     m = a.manifest
-    assert m["stage"] == "toy_source" and m["id"] == a.id and a.path == store.root / "toy_source" / a.id
+    assert (
+        m["stage"] == "toy_source"
+        and m["id"] == a.id
+        and a.path == store.root / "toy_source" / a.id
+    )
     assert [f["path"] for f in m["files"]] == ["chunk0.txt", "chunk1.txt", "chunk2.txt"]
     assert all(len(f["sha256"]) == 64 and f["size"] == 4 for f in m["files"])
     assert set(m["versions"]) == {"nerfrl", "python", "torch", "mujoco", "numpy"}
@@ -110,7 +127,9 @@ def test_manifest_records_files_versions_and_metrics(store: Store) -> None:
     assert m["wall_time_s"] >= 0 and m["created"] and m["host"]
 
 
-def test_rerun_calls_no_stage_and_a_change_reruns_only_downstream(store: Store, calls: Path) -> None:
+def test_rerun_calls_no_stage_and_a_change_reruns_only_downstream(
+    store: Store, calls: Path
+) -> None:
     src, dbl = toy_stages.load("toy_source"), toy_stages.load("toy_double")
 
     def pipeline(n: int, factor: int) -> str:
@@ -153,7 +172,9 @@ def test_sigkill_midway_leaves_no_complete_artifact_and_rerun_succeeds(store: St
     os.kill(proc.pid, signal.SIGKILL)
     proc.wait()
     assert store.artifacts() == []
-    assert not (store.root / "toy_source").exists() or not any((store.root / "toy_source").iterdir())
+    assert not (store.root / "toy_source").exists() or not any(
+        (store.root / "toy_source").iterdir()
+    )
     leftovers = store.leftovers()
     assert len(leftovers) == 1 and (leftovers[0] / "chunk3.txt").exists()
     done = _spawn(store.root, n=200, delay=0.0)
@@ -188,7 +209,9 @@ def test_verify_catches_a_flipped_byte_and_extra_or_missing_files(store: Store) 
     (a.path / "chunk2.txt").unlink()
     (a.path / "stray.txt").write_text("?")
     assert store.verify(a) == [
-        "chunk1.txt: sha256 mismatch", "chunk2.txt: missing", "stray.txt: not in manifest"
+        "chunk1.txt: sha256 mismatch",
+        "chunk2.txt: missing",
+        "stray.txt: not in manifest",
     ]
 
 
@@ -203,8 +226,9 @@ def test_prefix_resolution(store: Store) -> None:
         store.get(a.id[:5])
     with pytest.raises(StoreError, match="malformed"):
         store.get("zzzzzzzz")
-    missing = next(p for p in ("000000", "111111", "222222") if not any(
-        x.id.startswith(p) for x in (a, b, c)))
+    missing = next(
+        p for p in ("000000", "111111", "222222") if not any(x.id.startswith(p) for x in (a, b, c))
+    )
     with pytest.raises(StoreError, match="no artifact"):
         store.get(missing)
 

@@ -46,7 +46,8 @@ state = State(store=resolve_root())
 @app.callback()
 def _global(
     store: Annotated[
-        Path | None, typer.Option(help="Artifact store root [default: $NERFRL_STORE or ./artifacts]")
+        Path | None,
+        typer.Option(help="Artifact store root [default: $NERFRL_STORE or ./artifacts]"),
     ] = None,
     debug: Annotated[bool, typer.Option("--debug", help="Show tracebacks.")] = False,
     quiet: Annotated[bool, typer.Option("--quiet", help="Print only results.")] = False,
@@ -85,9 +86,7 @@ def _resolve_input(
     return a
 
 
-def _run(
-    stage: Stage, cfg: Any, inputs: dict[str, Artifact], as_json: bool
-) -> Artifact:
+def _run(stage: Stage, cfg: Any, inputs: dict[str, Artifact], as_json: bool) -> Artifact:
     store = _store(writable=True)
     result = stage.run(store, cfg, inputs)
     a = result.artifact
@@ -131,8 +130,15 @@ def collect(
     """Render an offline multi-view dataset (images, masks, cameras) of ENV."""
     stage = stages.load("collect")
     cfg = stage.make_config(
-        preset, env=env, views=views, res=res, n=n, seed=seed, workers=workers,
-        single_shape=single_shape or None, perturbed_views=perturbed_views or None,
+        preset,
+        env=env,
+        views=views,
+        res=res,
+        n=n,
+        seed=seed,
+        workers=workers,
+        single_shape=single_shape or None,
+        perturbed_views=perturbed_views or None,
     )
     _run(stage, cfg, {}, as_json)
 
@@ -160,8 +166,17 @@ def pretrain(
     """Train an encoder with a NeRF, convolutional or contrastive objective."""
     stage = stages.load("pretrain")
     cfg = stage.make_config(
-        preset, encoder=encoder, decoder=decoder, epochs=epochs, batch=batch, lr=lr, rays=rays,
-        samples=samples, latent=latent, seed=seed, device=device,
+        preset,
+        encoder=encoder,
+        decoder=decoder,
+        epochs=epochs,
+        batch=batch,
+        lr=lr,
+        rays=rays,
+        samples=samples,
+        latent=latent,
+        seed=seed,
+        device=device,
     )
     store = _store()
     inputs = {"data": _resolve_input(store, "data", "collect", data, env)}
@@ -240,8 +255,15 @@ def ppo(
     elif encoder is not None:
         raise ConfigError("give either --encoder or --state, not both")
     cfg = stage.make_config(
-        preset, env=env, state=state_kind, steps=steps, seed=seed, n_envs=n_envs,
-        eval_every=eval_every, eval_episodes=eval_episodes, device=device,
+        preset,
+        env=env,
+        state=state_kind,
+        steps=steps,
+        seed=seed,
+        n_envs=n_envs,
+        eval_every=eval_every,
+        eval_episodes=eval_episodes,
+        device=device,
         **{k: spec[k] for k in ("views", "res", "single_shape") if k in spec},
     )
     _run(stage, cfg, inputs, as_json)
@@ -273,8 +295,13 @@ def eval_(
     """Evaluate a policy: success rate with a confidence interval, optional GIFs."""
     stage = stages.load("eval")
     cfg = stage.make_config(
-        None, episodes=episodes, checkpoint=checkpoint, mask_perturb=mask_perturb,
-        video=video, seed=seed, device=device,
+        None,
+        episodes=episodes,
+        checkpoint=checkpoint,
+        mask_perturb=mask_perturb,
+        video=video,
+        seed=seed,
+        device=device,
     )
     store = _store()
     inputs = {"policy": _resolve_input(store, "policy", "ppo", policy)}
@@ -283,7 +310,9 @@ def eval_(
 
 @app.command()
 def compare(
-    ids: Annotated[list[str] | None, typer.Argument(help="ppo artifact ids [default: all].")] = None,
+    ids: Annotated[
+        list[str] | None, typer.Argument(help="ppo artifact ids [default: all].")
+    ] = None,
     out_dir: Annotated[Path | None, typer.Option("--out", help="Also copy plots here.")] = None,
     as_json: JsonOpt = False,
 ) -> None:
@@ -307,6 +336,68 @@ def compare(
         _say(f"plots copied to {out_dir}")
 
 
+@app.command("run")
+def run_experiment(
+    file: Annotated[Path, typer.Argument(help="Experiment file (experiments/*.toml).")],
+    dry_run: Annotated[bool, typer.Option("--dry-run", help="Show the plan, run nothing.")] = False,
+    jobs: Annotated[int, typer.Option(help="Independent artifacts run in parallel.")] = 1,
+    executor: Annotated[str, typer.Option(help="local or ray.")] = "local",
+    address: Annotated[str | None, typer.Option(help="Ray cluster address.")] = None,
+) -> None:
+    """Run an experiment file: plan the stage graph, compute only what the store lacks."""
+    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
+
+    from nerfrl import experiment
+
+    if executor not in ("local", "ray"):
+        raise ConfigError(f"unknown executor {executor!r}; valid: local, ray")
+    exp = experiment.Experiment.load(file)
+    plan = experiment.expand(exp)
+    store = _store(writable=not dry_run)
+    done = plan.status(store)
+    table = Table(
+        title=f"plan {exp.name}: {len(plan.nodes)} artifacts, "
+        f"{sum(not v for v in done.values())} to run"
+    )
+    for col in ("stage", "id", "what", "status"):
+        table.add_column(col)
+    for n in plan.nodes:
+        table.add_row(
+            n.stage,
+            n.id[:12],
+            n.label,
+            "[green]reused[/green]" if done[n.id] else "[yellow]to run[/yellow]",
+        )
+    err.print(table)
+    if dry_run:
+        return
+    columns = (
+        TextColumn("{task.description}"),
+        BarColumn(),
+        MofNCompleteColumn(),
+        TimeElapsedColumn(),
+    )
+    with Progress(*columns, console=err, disable=state.quiet) as bar:
+        task = bar.add_task(exp.name, total=len(plan.nodes))
+
+        def on_done(node: experiment.Node, reused: bool) -> None:
+            bar.update(task, advance=1, description=f"{node.stage} {node.label}")
+
+        experiment.execute(
+            plan, store, jobs=jobs, executor=executor, address=address, on_done=on_done
+        )
+    summary = Table(title=f"{exp.name}: final success (mean over seeds)")
+    for col in ("env", "method", "seeds", "final success"):
+        summary.add_column(col)
+    for row in experiment.summary_rows(plan, store):
+        summary.add_row(row["env"], row["method"], str(row["seeds"]), f"{row['final_success']:.2f}")
+    out.print(summary)
+    for env, node in plan.compares.items():
+        a = store.find("compare", node.id)
+        plots = sorted(a.path.glob("*.png")) if a else []
+        out.print(f"{env}: {plots[0] if plots else a.path if a else '(not built)'}")
+
+
 # ---- store commands ---------------------------------------------------------------------------
 @app.command("ls")
 def ls_(
@@ -325,8 +416,13 @@ def ls_(
     for col in ("id", "stage", "params", "created", "size"):
         table.add_column(col)
     for a, m in rows:
-        table.add_row(a.short, a.stage, _key_params(a.stage, m), m.get("created", "?"),
-                      _human(dir_size(a.path)))
+        table.add_row(
+            a.short,
+            a.stage,
+            _key_params(a.stage, m),
+            m.get("created", "?"),
+            _human(dir_size(a.path)),
+        )
     out.print(table)
 
 
@@ -379,7 +475,9 @@ def _lineage(store: Store, m: dict[str, Any], node: Tree) -> None:
         if parent is None:
             node.add(f"{slot}: {id[:12]} [red](missing)[/red]")
             continue
-        child = node.add(f"{slot}: {parent.stage} {parent.short} {_key_params(parent.stage, parent.manifest)}")
+        child = node.add(
+            f"{slot}: {parent.stage} {parent.short} {_key_params(parent.stage, parent.manifest)}"
+        )
         _lineage(store, parent.manifest, child)
 
 

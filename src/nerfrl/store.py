@@ -47,7 +47,9 @@ def canonical_json(obj: Any) -> str:
     return json.dumps(obj, sort_keys=True, separators=(",", ":"), ensure_ascii=False)
 
 
-def artifact_id(stage: str, version: int, params: Mapping[str, Any], inputs: Mapping[str, str]) -> str:
+def artifact_id(
+    stage: str, version: int, params: Mapping[str, Any], inputs: Mapping[str, str]
+) -> str:
     """sha256 hex of the stage, its code version, its parameters and its inputs' ids."""
     key = {"stage": stage, "version": version, "params": dict(params), "inputs": dict(inputs)}
     return hashlib.sha256(canonical_json(key).encode()).hexdigest()
@@ -149,8 +151,12 @@ class Store:
         """Every complete artifact (optionally of one stage), oldest first."""
         if not self.root.is_dir():
             return []
-        stages = [stage] if stage else sorted(
-            d.name for d in self.root.iterdir() if d.is_dir() and not d.name.startswith(".")
+        stages = (
+            [stage]
+            if stage
+            else sorted(
+                d.name for d in self.root.iterdir() if d.is_dir() and not d.name.startswith(".")
+            )
         )
         found = []
         for s in stages:
@@ -177,15 +183,15 @@ class Store:
             raise StoreError(f"ambiguous id prefix {ref!r} matches {len(matches)}: {listed}")
         return matches[0]
 
-    def newest(self, stage: str, where: Callable[[Artifact], bool] | None = None) -> Artifact | None:
+    def newest(
+        self, stage: str, where: Callable[[Artifact], bool] | None = None
+    ) -> Artifact | None:
         candidates = [a for a in self.artifacts(stage) if where is None or where(a)]
         return candidates[-1] if candidates else None
 
     def dependents(self, artifact: Artifact) -> list[Artifact]:
         """Artifacts that name this one among their inputs."""
-        return [
-            a for a in self.artifacts() if artifact.id in a.manifest.get("inputs", {}).values()
-        ]
+        return [a for a in self.artifacts() if artifact.id in a.manifest.get("inputs", {}).values()]
 
     # ---- building -----------------------------------------------------------------------------
     @contextmanager
@@ -272,7 +278,9 @@ class Store:
                 problems.append(f"{rel}: size {p.stat().st_size} != {f['size']}")
             elif file_sha256(p) != f["sha256"]:
                 problems.append(f"{rel}: sha256 mismatch")
-        for rel in sorted({f["path"] for f in _hash_files(artifact.path, hash=False)} - set(listed)):
+        for rel in sorted(
+            {f["path"] for f in _hash_files(artifact.path, hash=False)} - set(listed)
+        ):
             problems.append(f"{rel}: not in manifest")
         return problems
 

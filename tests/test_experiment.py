@@ -1,0 +1,169 @@
+"""Experiments as files: plan expansion, sharing, dry runs, resume, executors, the demo."""
+
+from __future__ import annotations
+
+import io
+import os
+import signal
+import subprocess
+import sys
+import time
+import tomllib
+from contextlib import redirect_stderr, redirect_stdout
+from pathlib import Path
+
+import pytest
+
+from nerfrl import experiment
+from nerfrl.cli import main
+from nerfrl.experiment import Experiment, expand
+from nerfrl.stages import ConfigError
+from nerfrl.store import Store
+
+ROOT = Path(__file__).resolve().parents[1]
+EXPERIMENTS = sorted((ROOT / "experiments").glob("*.toml"))
+
+# State-only runs: no dataset, no encoder, a few seconds each.
+STATE_ONLY = {
+    "name": "tiny-state",
+    "envs": ["push"],
+    "methods": ["keypoints", "random"],
+    "seeds": [0],
+    "ppo": {"steps": 128, "eval_every": 64, "eval_episodes": 2, "n_steps": 64, "batch_size": 32,
+            "n_envs": 1},
+}
+
+
+def cli(store: Path, *args: str) -> tuple[int, str, str]:
+    o, e = io.StringIO(), io.StringIO()
+    with redirect_stdout(o), redirect_stderr(e):
+        code = main(["--store", str(store), *args])
+    return code, o.getvalue(), e.getvalue()
+
+
+@pytest.mark.parametrize("path", EXPERIMENTS, ids=[p.stem for p in EXPERIMENTS])
+def test_every_shipped_experiment_expands(path: Path) -> None:
+    exp = Experiment.load(path)
+    plan = expand(exp)
+    ids = [n.id for n in plan.nodes]
+    assert len(ids) == len(set(ids))
+    assert set(plan.compares) == set(exp.envs)
+    # parents always come before their children
+    seen: set[str] = set()
+    for n in plan.nodes:
+        assert all(p.id in seen for p in n.inputs.values()), n.label
+        seen.add(n.id)
+
+
+def test_plan_shares_dataset_and_encoders_and_ids_are_stable() -> None:
+    exp = Experiment.load(ROOT / "experiments" / "paper-mug.toml")
+    plan = expand(exp)
+    by_stage: dict[str, list] = {}
+    for n in plan.nodes:
+        by_stage.setdefault(n.stage, []).append(n)
+    learned = [m for m in exp.methods if isinstance(experiment.METHODS[m], tuple)]
+    assert len(by_stage["collect"]) == 1  # one dataset per environment for all methods
+    assert len(by_stage["pretrain"]) == len(learned)  # one encoder per method ...
+    assert len(by_stage["freeze"]) == len(learned)
+    assert len(by_stage["ppo"]) == len(exp.methods) * len(exp.seeds)  # ... for all seeds
+    frozen = {n.inputs["encoder"].id for n in by_stage["ppo"] if "encoder" in n.inputs}
+    assert frozen == {n.id for n in by_stage["freeze"]}
+    again = expand(Experiment.load(ROOT / "experiments" / "paper-mug.toml"))
+    assert [n.id for n in again.nodes] == [n.id for n in plan.nodes]
+    # the multi-CURL baseline needs perturbed views, so the shared dataset has them
+    assert by_stage["collect"][0].cfg.perturbed_views
+
+
+def test_changing_one_budget_changes_only_downstream_ids() -> None:
+    raw = tomllib.loads((ROOT / "experiments" / "demo.toml").read_text())
+    a = {n.label: n.id for n in expand(Experiment.from_dict(raw)).nodes}
+    raw["ppo"] = {**raw.get("ppo", {}), "steps": 999}
+    b = {n.label: n.id for n in expand(Experiment.from_dict(raw)).nodes}
+    assert a.keys() == b.keys()
+    changed = {k for k in a if a[k] != b[k]}
+    assert changed and all(k.split(" ")[-1] in {"compare"} or "seed" in k for k in changed)
+    assert not any(k == "push" or k.endswith(("comp+image", "conv-c")) for k in changed)
+
+
+def test_bad_experiment_files_are_clear_errors(tmp_path: Path) -> None:
+    with pytest.raises(ConfigError, match="unknown method 'nerf'; valid: comp\\+field"):
+        Experiment.from_dict({"envs": ["push"], "methods": ["nerf"]})
+    with pytest.raises(ConfigError, match="unknown env 'kitchen'; valid: mug, push, door"):
+        Experiment.from_dict({"envs": ["kitchen"], "methods": ["keypoints"]})
+    with pytest.raises(ConfigError, match="unknown key"):
+        Experiment.from_dict({"envs": ["push"], "methods": ["keypoints"], "sedes": [1]})
+    bad = tmp_path / "bad.toml"
+    bad.write_text("envs = [push")
+    (tmp_path / "store").mkdir()
+    code, _, err = cli(tmp_path / "store", "run", str(bad))
+    assert code == 2 and "not valid TOML" in err
+
+
+def _write(tmp_path: Path, raw: dict) -> Path:
+    def value(v: object) -> str:
+        if isinstance(v, str):
+            return f'"{v}"'
+        if isinstance(v, bool):
+            return str(v).lower()
+        if isinstance(v, list):
+            return "[" + ", ".join(value(x) for x in v) + "]"
+        return str(v)
+
+    lines = [f"{k} = {value(v)}" for k, v in raw.items() if not isinstance(v, dict)]
+    for k, v in raw.items():
+        if isinstance(v, dict):
+            lines += [f"[{k}]", *(f"{kk} = {value(vv)}" for kk, vv in v.items())]
+    path = tmp_path / f"{raw['name']}.toml"
+    path.write_text("\n".join(lines) + "\n")
+    return path
+
+
+def test_dry_run_runs_nothing(tmp_path: Path) -> None:
+    store = tmp_path / "store"
+    store.mkdir()
+    code, _, err = cli(store, "run", str(_write(tmp_path, STATE_ONLY)), "--dry-run")
+    assert code == 0 and "to run" in err
+    assert Store(store).artifacts() == []
+
+
+def test_resume_after_kill_reuses_finished_and_recomputes_half_done(tmp_path: Path) -> None:
+    store = tmp_path / "store"
+    store.mkdir()
+    path = _write(tmp_path, {**STATE_ONLY, "seeds": [0, 1]})
+    env = {**os.environ, "MUJOCO_GL": os.environ.get("MUJOCO_GL", "egl")}
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "nerfrl", "--store", str(store), "run", str(path)],
+        stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, env=env,
+    )
+    deadline = time.time() + 120
+    while time.time() < deadline and not Store(store).artifacts("ppo"):
+        time.sleep(0.1)
+    os.kill(proc.pid, signal.SIGKILL)
+    proc.wait()
+    first = {a.id for a in Store(store).artifacts()}
+    assert first, "nothing finished before the kill"
+    code, _, err = cli(store, "run", str(path))
+    assert code == 0, err
+    plan = expand(Experiment.load(path))
+    final = {a.id for a in Store(store).artifacts()}
+    assert {n.id for n in plan.nodes} <= final and first <= final
+    assert Store(store).leftovers() == [] or cli(store, "gc")[0] == 0
+
+
+def test_local_jobs_and_ray_executors_give_identical_artifacts(tmp_path: Path) -> None:
+    pytest.importorskip("ray")
+    path = _write(tmp_path, STATE_ONLY)
+    ids = {}
+    for name, args in {"serial": [], "jobs": ["--jobs", "2"], "ray": ["--executor", "ray"]}.items():
+        store = tmp_path / name
+        store.mkdir()
+        code, _, err = cli(store, "run", str(path), *args)
+        assert code == 0, err
+        ids[name] = sorted((a.stage, a.id) for a in Store(store).artifacts())
+        curves = sorted(Store(store).root.glob("ppo/*/curve.json"))
+        ids[name + "-curves"] = [c.read_bytes() for c in curves]
+    assert ids["serial"] == ids["jobs"] == ids["ray"]
+    assert ids["serial-curves"] == ids["jobs-curves"] == ids["ray-curves"]
+    import ray
+
+    ray.shutdown()
