@@ -1,4 +1,4 @@
-"""End to end through the CLI: every stage on a tiny config, then the demo at an even smaller size."""
+"""End to end through the CLI: every stage on a tiny config, then the demo even smaller."""
 
 from __future__ import annotations
 
@@ -53,7 +53,7 @@ def test_every_stage_through_the_cli(tmp_path: Path) -> None:
     assert s.find("ppo", policy).manifest["inputs"] == {"encoder": frozen}
     assert s.find("freeze", frozen).manifest["env"] == "push"
     assert list(s.find("compare", compared).path.glob("*.png"))
-    assert list(s.find("eval", evaluated).path.glob("*.gif"))
+    assert list(s.find("eval", evaluated).path.glob("videos/*.gif"))
 
 
 def test_demo_at_an_even_smaller_size_runs_end_to_end_and_then_reuses(tmp_path: Path) -> None:

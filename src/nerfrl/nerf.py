@@ -163,3 +163,22 @@ def chunked(fn: Callable[..., Tensor], chunk: int) -> Callable[..., Tensor]:
         return torch.cat([fn(*(x[i : i + chunk] for x in xs)) for i in range(0, n, chunk)], 0)
 
     return run
+
+
+def look_at(eye: Tensor, target: Tensor, focal: float, res: tuple[int, int]) -> Tensor:
+    """Pinhole camera at `eye` looking at `target`, world up +z, principal point at the centre.
+
+    eye, target: [3] -> P = K [R | t]: [3, 4] (camera x = image right, y = image down).
+    """
+    f = target - eye
+    f = f / f.norm()
+    up = torch.tensor([0.0, 0.0, 1.0], dtype=eye.dtype, device=eye.device)
+    r = torch.linalg.cross(f, up)
+    if r.norm() < 1e-6:  # looking straight up/down: any right vector will do
+        r = torch.tensor([1.0, 0.0, 0.0], dtype=eye.dtype, device=eye.device)
+    r = r / r.norm()
+    d = torch.linalg.cross(f, r)
+    rot = torch.stack([r, d, f])
+    h, w = res
+    k = torch.tensor([[focal, 0, w / 2], [0, focal, h / 2], [0, 0, 1]], dtype=eye.dtype)
+    return k.to(eye.device) @ torch.cat([rot, -(rot @ eye)[:, None]], 1)

@@ -85,6 +85,8 @@ class MultiViewRenderer:
                                    mujoco.mjtCatBit.mjCAT_ALL, scene)
             if segment and self._lut is None:
                 self._lut = self._segment_lut()
+                self._lut_u8 = np.full(256, -1, np.int8)
+                self._lut_u8[: len(self._lut)] = self._lut[:256]
             mujoco.mjr_render(viewport, scene, con)
         mujoco.mjr_readPixels(self._rgb, None, self._full, con)
         tiles = np.empty((len(self._cam_ids), self.height, self.width, 3), np.uint8)
@@ -107,10 +109,14 @@ class MultiViewRenderer:
         """images [V,H,W,3] uint8, masks [V,m,H,W] bool for the current `data`."""
         self._ensure_gl()
         images = self._pass(data, segment=False)
-        seg = self._pass(data, segment=True).astype(np.int64)
-        ids = seg[..., 0] | (seg[..., 1] << 8) | (seg[..., 2] << 16)
-        obj = self._lut[np.minimum(ids, len(self._lut) - 1)]  # [V,H,W]
-        masks = obj[:, None] == np.arange(self.n_objects)[None, :, None, None]
+        seg = self._pass(data, segment=True)
+        if len(self._lut) <= 256:  # every id fits the red byte
+            obj = self._lut_u8[seg[..., 0]]
+        else:
+            s = seg.astype(np.int64)
+            ids = s[..., 0] | (s[..., 1] << 8) | (s[..., 2] << 16)
+            obj = self._lut[np.minimum(ids, len(self._lut) - 1)]  # [V,H,W]
+        masks = obj[:, None] == np.arange(self.n_objects, dtype=obj.dtype)[None, :, None, None]
         return images, masks
 
     def _free_model_resources(self) -> None:
@@ -118,6 +124,16 @@ class MultiViewRenderer:
             self._gl.make_current()
             self._con.free()
         self._con, self._scene, self._lut = None, None, None
+
+    def __getstate__(self) -> dict:
+        """GL objects never travel: the copy makes its own context on first render."""
+        return {"size": (self.height, self.width, self.n_objects),
+                "model": (self._model, self._cam_ids, self._geom_obj)}
+
+    def __setstate__(self, state: dict) -> None:
+        self.__init__(*state["size"])
+        if state["model"][0] is not None:
+            self.set_model(*state["model"])
 
     def close(self) -> None:
         """Free the MuJoCo render context and the GL context."""

@@ -4,6 +4,7 @@ projection. Both are test-only; the real envs and encoders live in nerfrl.envs /
 
 from __future__ import annotations
 
+from pathlib import Path
 from typing import Any
 
 import gymnasium as gym
@@ -80,8 +81,7 @@ class ProjectionEncoder:
     def __init__(self, views: int = V, res: int = RES, m: int = 2, k: int = 4) -> None:
         self.m, self.k = m, k
         self.dim = m * k
-        self.spec = {"env": "tiny", "objects": list(OBJECTS), "views": views, "res": [res, res],
-                     "encoder": "image", "decoder": "nerf", "compositional": True}
+        self.spec = {"env": "tiny", "objects": list(OBJECTS), "views": views, "res": [res, res]}
         f = views * 3 * (res // 4) ** 2
         self.proj = np.random.default_rng(0).normal(size=(f, k)).astype(np.float32) / np.sqrt(f)
         self.calls: list[dict[str, np.ndarray]] = []
@@ -108,3 +108,28 @@ def make_tiny(keys: tuple[str, ...]) -> gym.Env:
 @pytest.fixture
 def encoder() -> ProjectionEncoder:
     return ProjectionEncoder()
+
+
+def install_doubles(monkeypatch: pytest.MonkeyPatch, root: Path) -> tuple[ProjectionEncoder, Path]:
+    """Make env "tiny" and a frozen-encoder directory loadable by the ppo/eval stages (in-process
+    only, so runs using them need n_envs=1). Returns the spy encoder and its directory."""
+    import json
+    import sys
+    import types
+
+    import nerfrl.envs
+
+    real_make = nerfrl.envs.make
+    monkeypatch.setattr(nerfrl.envs, "make",
+                        lambda name, **kw: TinyEnv() if name == "tiny" else real_make(name, **kw))
+    enc = ProjectionEncoder()
+    frozen = types.ModuleType("nerfrl.models.frozen")
+    frozen.FrozenEncoder = types.SimpleNamespace(load=lambda path, device="cpu": enc)
+    monkeypatch.setitem(sys.modules, "nerfrl.models.frozen", frozen)
+    enc_dir = root / "frozen"
+    enc_dir.mkdir()
+    meta = {"encoder": "image", "decoder": "comp-nerf", "spec": enc.spec}  # as `freeze` writes
+    (enc_dir / "encoder.json").write_text(json.dumps(meta))
+    np.savez(enc_dir / "latent_stats.npz", mean=np.zeros(enc.dim, np.float32),
+             std=np.ones(enc.dim, np.float32))
+    return enc, enc_dir

@@ -1,1 +1,134 @@
+"""Encoder/decoder models for state-representation learning, assembled from the registries."""
 
+from __future__ import annotations
+
+from typing import Any, Protocol
+
+from torch import Tensor, nn
+
+from nerfrl.models.data import Batch, DataSpec
+from nerfrl.models.decoders import DECODERS, ContrastiveDecoder, ConvDecoder, NerfDecoder
+from nerfrl.models.encoders import ENCODERS
+
+
+class ModelConfig(Protocol):
+    """The fields of the pretrain stage's Config that shape the model."""
+
+    encoder: str
+    decoder: str
+    latent: int
+    rays: int
+    samples: int
+    hierarchical: bool
+    importance: int
+    fg_fraction: float
+    dilate: int
+    width: int
+    depth: int
+    freqs: int
+    grid: int
+    field_cube: float
+    enc_res: int
+    curl_view: int
+
+
+def validate(encoder: str, decoder: str) -> None:
+    """One clear line naming the valid choices for an unknown or senseless combination."""
+    if decoder not in DECODERS:
+        raise ValueError(f"unknown decoder {decoder!r}; valid decoders: {', '.join(DECODERS)}")
+    if encoder not in ENCODERS:
+        raise ValueError(f"unknown encoder {encoder!r}; valid encoders: {', '.join(ENCODERS)}")
+    ok = DECODERS[decoder].encoders
+    if encoder not in ok:
+        msg = f"decoder {decoder!r} cannot train encoder {encoder!r}; valid: {', '.join(ok)}"
+        raise ValueError(msg)
+
+
+PAPER_NAMES: dict[tuple[str, str], str] = {
+    ("field", "comp-nerf"): "NeRF-RL comp.+field",
+    ("image", "comp-nerf"): "NeRF-RL comp.+image",
+    ("image", "global-nerf"): "NeRF-RL global+image",
+    ("image", "comp-conv"): "Conv. Autoencoder, c",
+    ("image", "global-conv"): "Conv. Autoencoder, g",
+    ("image", "curl"): "CURL",
+    ("field", "multi-curl"): "Multi-CURL",
+}
+
+
+def method_name(encoder: str, decoder: str) -> str:
+    """The paper's Table 1 name of an encoder/decoder pair (else 'decoder+encoder')."""
+    return PAPER_NAMES.get((encoder, decoder), f"{decoder}+{encoder}")
+
+
+def field_box(spec: DataSpec, cube: float) -> list[list[float]]:
+    """The field encoder's grid box: a cube of side `cube` metres centred on the workspace
+    (the paper's 0.5 m), or the workspace box itself when cube <= 0."""
+    lo, hi = spec.workspace
+    if cube <= 0:
+        return [list(lo), list(hi)]
+    c = [(a + b) / 2 for a, b in zip(lo, hi, strict=True)]
+    return [[x - cube / 2 for x in c], [x + cube / 2 for x in c]]
+
+
+def encoder_kwargs(cfg: ModelConfig, spec: DataSpec) -> dict[str, Any]:
+    """JSON constructor arguments of the encoder (stored with checkpoints and frozen encoders)."""
+    validate(cfg.encoder, cfg.decoder)
+    d = DECODERS[cfg.decoder]
+    kw: dict[str, Any] = {
+        "objects": len(spec.objects),
+        "res": list(spec.res),
+        "latent": cfg.latent,
+        "compositional": d.compositional,
+    }
+    if d.pairs == "crop":
+        if not 0 <= cfg.curl_view < spec.views:
+            raise ValueError(f"curl_view {cfg.curl_view} out of range; valid: 0..{spec.views - 1}")
+        kw |= {"views": [cfg.curl_view], "use_masks": False}
+    if cfg.encoder == "image":
+        kw["enc_res"] = cfg.enc_res
+    else:
+        kw |= {"workspace": field_box(spec, cfg.field_cube), "grid": cfg.grid}
+    return kw
+
+
+def build_encoder(name: str, kwargs: dict[str, Any]) -> nn.Module:
+    """ENCODERS[name](**kwargs), with the error line of `validate` for unknown names."""
+    if name not in ENCODERS:
+        raise ValueError(f"unknown encoder {name!r}; valid encoders: {', '.join(ENCODERS)}")
+    return ENCODERS[name](**kwargs)
+
+
+class AutoEncoder(nn.Module):
+    """An encoder and the decoder/objective that trains it."""
+
+    def __init__(self, encoder: nn.Module, decoder: nn.Module) -> None:
+        super().__init__()
+        self.encoder, self.decoder = encoder, decoder
+
+    def loss(self, batch: Batch) -> tuple[Tensor, dict[str, float]]:
+        """The decoder's training loss and its scalar metrics."""
+        return self.decoder.loss(self.encoder, batch)
+
+
+def build_model(cfg: ModelConfig, spec: DataSpec) -> AutoEncoder:
+    """Encoder + decoder for a pretrain config on data of `spec`."""
+    kw = encoder_kwargs(cfg, spec)
+    encoder = build_encoder(cfg.encoder, kw)
+    d = DECODERS[cfg.decoder]
+    k = encoder.k
+    if d.kind == "nerf":
+        ws = [list(spec.workspace[0]), list(spec.workspace[1])]
+        decoder: nn.Module = NerfDecoder(
+            k, spec.res, ws, cfg.rays, cfg.samples, cfg.hierarchical, cfg.importance,
+            cfg.fg_fraction, cfg.dilate, cfg.width, cfg.depth, cfg.freqs,
+        )  # fmt: skip
+    elif d.kind == "conv":
+        decoder = ConvDecoder(k, spec.res)
+    else:
+        decoder = ContrastiveDecoder(encoder, encoder.m_lat * k, d.pairs)
+    return AutoEncoder(encoder, decoder)
+
+
+__all__ = [
+    "AutoEncoder", "build_encoder", "build_model", "encoder_kwargs", "method_name", "validate",
+]  # fmt: skip

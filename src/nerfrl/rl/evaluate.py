@@ -24,12 +24,17 @@ FrameHook = Callable[[int, np.ndarray], None]
 
 @dataclass(frozen=True)
 class Episode:
-    """One test rollout; success if any step reported info["is_success"]."""
+    """One test rollout; a success if any step reported success (see `is_success`)."""
 
     seed: int
     success: bool
     ret: float
     length: int
+
+
+def is_success(info: dict) -> bool:
+    """The contract's info["is_success"]; info["success"] is accepted as its alias."""
+    return bool(info.get("is_success", info.get("success", False)))
 
 
 def run_episodes(
@@ -58,7 +63,7 @@ def run_episodes(
             ret[active] += rewards[active]
             length[active] += 1
             for i in np.flatnonzero(active):
-                success[i] |= bool(infos[i].get("is_success", False))
+                success[i] |= is_success(infos[i])
                 if dones[i]:
                     active[i] = False
                     ep = Episode(first_seed + start + int(i), bool(success[i]), float(ret[i]),
@@ -128,7 +133,7 @@ class MaskPerturbation:
     """
 
     n_patches: int
-    patch_frac: float = 0.25
+    patch_frac: float = 0.125
     seed: int = 0
     rng: np.random.Generator = field(init=False)
 

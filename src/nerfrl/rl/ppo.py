@@ -12,8 +12,10 @@ from __future__ import annotations
 
 import csv
 import json
+import os
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
+from contextlib import contextmanager
 from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Any
@@ -25,7 +27,7 @@ from stable_baselines3.common.callbacks import BaseCallback
 from stable_baselines3.common.monitor import Monitor
 from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv, VecEnv
 
-from nerfrl.rl.evaluate import EVAL_SEED_BASE, Act, random_actor, run_episodes, Summary
+from nerfrl.rl.evaluate import EVAL_SEED_BASE, Act, Summary, random_actor, run_episodes
 from nerfrl.rl.wrapper import EncodingVecEnv, Featurizer
 
 EnvFn = Callable[[], gym.Env]
@@ -48,7 +50,7 @@ class NerfrlEnvFn:
 
 
 def filtered(env: gym.Env, keys: tuple[str, ...]) -> gym.Env:
-    """Keep only `keys` of the dict observation (less pickling between processes); Monitor on top."""
+    """Keep only `keys` of the dict observation (less pickling between processes), Monitor it."""
     return Monitor(gym.wrappers.FilterObservation(env, list(keys)))
 
 
@@ -100,10 +102,11 @@ class TrainResult:
     steps: int
     seconds: float
     train_seconds: float
+    """Time inside PPO.learn minus evaluations (no process start-up, no final checkpoint)."""
 
     @property
     def steps_per_s(self) -> float:
-        """Environment steps per second of training, evaluation time excluded."""
+        """Environment steps per second of training (rollouts and updates)."""
         return self.steps / max(self.train_seconds, 1e-9)
 
 
@@ -159,6 +162,8 @@ class EvalCheckpointCallback(BaseCallback):
         return point
 
     def checkpoint(self) -> None:
+        if self.checkpoints and self.checkpoints[-1].step == self.num_timesteps:
+            return
         point = self.evaluate()
         path = self.ckpt_dir / f"step_{self.num_timesteps:09d}.zip"
         self.model.save(path)
@@ -181,6 +186,21 @@ class EvalCheckpointCallback(BaseCallback):
         return True
 
 
+@contextmanager
+def torch_threads(n_envs: int) -> Iterator[None]:
+    """Leave the env workers their cores: torch in this process keeps (cores - n_envs) threads,
+    at least one, while the block runs. On a shared machine oversubscribed OpenMP threads made
+    encoding ~7x slower (measured: 2 threads 144 s vs 1 thread 19 s for the same tiny run)."""
+    import torch
+
+    before = torch.get_num_threads()
+    torch.set_num_threads(max(1, len(os.sched_getaffinity(0)) - n_envs))
+    try:
+        yield
+    finally:
+        torch.set_num_threads(before)
+
+
 def train(
     env_fn: EnvFn,
     featurizer: Featurizer,
@@ -197,33 +217,40 @@ def train(
     eval_env = EncodingVecEnv(make_vec_env(env_fn, n_envs), featurizer)
     bar = _Progress(s.steps, progress)
     try:
-        model = PPO("MlpPolicy", venv, n_steps=s.n_steps, batch_size=s.batch_size, seed=s.seed,
-                    device="cpu", verbose=0)
-        venv.seed(TRAIN_SEED_STRIDE * s.seed)
-        callback = EvalCheckpointCallback(eval_env, s, ckpt_dir, bar)
-        model.learn(total_timesteps=s.steps, callback=callback)
-        callback.checkpoint()
+        with torch_threads(n_envs):
+            model = PPO("MlpPolicy", venv, n_steps=s.n_steps, batch_size=s.batch_size,
+                        seed=s.seed, device="cpu", verbose=0)
+            venv.seed(TRAIN_SEED_STRIDE * s.seed)
+            callback = EvalCheckpointCallback(eval_env, s, ckpt_dir, bar)
+            t_learn = time.perf_counter()
+            model.learn(total_timesteps=s.steps, callback=callback)
+            learn_seconds = time.perf_counter() - t_learn - callback.eval_seconds
+            callback.checkpoint()
     finally:
         bar.close()
         venv.close()
         eval_env.close()
     seconds = time.perf_counter() - t0
     return TrainResult(callback.curve, callback.checkpoints, int(model.num_timesteps), seconds,
-                       seconds - callback.eval_seconds)
+                       learn_seconds)
 
 
-def random_curve(env_fn: EnvFn, featurizer: Featurizer, s: TrainSettings, n_envs: int = 2) -> TrainResult:
+def random_curve(
+    env_fn: EnvFn, featurizer: Featurizer, s: TrainSettings, n_envs: int = 2
+) -> TrainResult:
     """The reference curve of uniform random actions, evaluated at the same points as training."""
     t0 = time.perf_counter()
     eval_env = EncodingVecEnv(make_vec_env(env_fn, n_envs), featurizer)
     steps = sorted({*range(0, s.steps, s.eval_every), s.steps})
     curve = []
     try:
-        for k, step in enumerate(steps):
-            act: Act = random_actor(eval_env, s.seed * TRAIN_SEED_STRIDE + k)
-            summary = Summary.of(run_episodes(eval_env, act, EVAL_SEED_BASE, s.eval_episodes))
-            curve.append(CurvePoint(step, summary.success_rate, summary.mean_return, 0,
-                                    summary.episodes))
+        with torch_threads(n_envs):
+            for k, step in enumerate(steps):
+                act: Act = random_actor(eval_env, s.seed * TRAIN_SEED_STRIDE + k)
+                eps = run_episodes(eval_env, act, EVAL_SEED_BASE, s.eval_episodes)
+                summary = Summary.of(eps)
+                curve.append(CurvePoint(step, summary.success_rate, summary.mean_return, 0,
+                                        summary.episodes))
     finally:
         eval_env.close()
     seconds = time.perf_counter() - t0

@@ -46,7 +46,7 @@ class Featurizer(Protocol):
 
 @dataclass
 class StateFeatures:
-    """A privileged baseline: the flattened expert keypoints ("keypoints") or pose state ("state")."""
+    """A privileged baseline: flattened expert keypoints ("keypoints") or pose ("state")."""
 
     key: str
     dim: int
@@ -72,6 +72,7 @@ class EncoderFeatures:
     std: np.ndarray | None = None
     mask_transform: MaskTransform | None = None
     keys: tuple[str, ...] = field(default=("images", "masks", "cameras"))
+    last_masks: np.ndarray | None = field(default=None, init=False, repr=False)
 
     @property
     def dim(self) -> int:
@@ -81,6 +82,7 @@ class EncoderFeatures:
         masks = obs["masks"]
         if self.mask_transform is not None:
             masks = self.mask_transform(masks)
+        self.last_masks = masks  # what the encoder saw, for videos
         z = np.asarray(self.encoder.encode(obs["images"], masks, obs["cameras"]), np.float32)
         if self.mean is not None and self.std is not None:
             z = (z - self.mean) / np.maximum(self.std, 1e-6)
@@ -95,18 +97,19 @@ class EncodingVecEnv(VecEnvWrapper):
     """Vectorised environments whose observations are features of the raw dict observations.
 
     All environments of a step (plus any terminal observations SB3 keeps for bootstrapping on
-    truncation) are featurised in a single batched call. `last_raw` holds the latest raw batch for
-    videos.
+    truncation) are featurised in a single batched call. `last_raw` holds the latest raw batch
+    (the featurizer's keys plus `keep`, e.g. images for videos of state policies).
     """
 
-    def __init__(self, venv: VecEnv, featurizer: Featurizer) -> None:
+    def __init__(self, venv: VecEnv, featurizer: Featurizer, keep: tuple[str, ...] = ()) -> None:
         space = gym.spaces.Box(-np.inf, np.inf, (featurizer.dim,), np.float32)
         super().__init__(venv, observation_space=space)
         self.featurizer = featurizer
+        self.keys = tuple(dict.fromkeys(featurizer.keys + keep))
         self.last_raw: Obs = {}
 
     def _raw(self, obs: Any) -> Obs:
-        return {k: np.asarray(obs[k]) for k in self.featurizer.keys}
+        return {k: np.asarray(obs[k]) for k in self.keys}
 
     def reset(self) -> np.ndarray:
         self.last_raw = self._raw(self.venv.reset())

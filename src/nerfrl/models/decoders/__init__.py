@@ -1,1 +1,30 @@
+"""Decoders / objectives that supervise an encoder; each row names the encoders it can train."""
 
+from dataclasses import dataclass
+
+from nerfrl.models.decoders.contrastive import ContrastiveDecoder
+from nerfrl.models.decoders.conv import ConvDecoder
+from nerfrl.models.decoders.nerf import NerfDecoder
+
+
+@dataclass(frozen=True)
+class DecoderSpec:
+    """kind: nerf | conv | contrastive; compositional: one latent per object (else one global
+    latent from the union mask); encoders: the encoder names this objective can train."""
+
+    kind: str
+    compositional: bool
+    encoders: tuple[str, ...]
+    pairs: str = ""
+
+
+DECODERS: dict[str, DecoderSpec] = {
+    "comp-nerf": DecoderSpec("nerf", True, ("image", "field")),  # NeRF-RL compositional
+    "global-nerf": DecoderSpec("nerf", False, ("image", "field")),  # NeRF-RL global
+    "comp-conv": DecoderSpec("conv", True, ("image", "field")),  # Conv. Autoencoder, c
+    "global-conv": DecoderSpec("conv", False, ("image", "field")),  # Conv. Autoencoder, g
+    "curl": DecoderSpec("contrastive", False, ("image",), pairs="crop"),  # CURL, one view
+    "multi-curl": DecoderSpec("contrastive", True, ("image", "field"), pairs="views"),  # TCN pairs
+}
+
+__all__ = ["DECODERS", "ContrastiveDecoder", "ConvDecoder", "DecoderSpec", "NerfDecoder"]

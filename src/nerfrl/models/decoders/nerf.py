@@ -90,8 +90,8 @@ class NerfDecoder(nn.Module):
 
         def shade(t: Tensor, deltas: Tensor) -> tuple[Tensor, Tensor]:
             pts = origins[..., None, :] + t[..., None] * dirs[..., None, :]
-            sigma, rgb = self.query(pts, z)
-            sigma, rgb = nerf.compose(sigma.movedim(1, 0), rgb.movedim(1, 0))
+            sigma, rgb = self.query(pts, z)  # composed and rendered in fp32 (cumsum under AMP)
+            sigma, rgb = nerf.compose(sigma.float().movedim(1, 0), rgb.float().movedim(1, 0))
             colour, weights, _ = nerf.volume_render(sigma, rgb, deltas)
             return colour, weights
 
@@ -101,7 +101,7 @@ class NerfDecoder(nn.Module):
             colour, _ = shade(t, deltas)
         return colour
 
-    def sample_pixels(self, mask: Tensor, cameras: Tensor, gen: torch.Generator | None) -> Tensor:
+    def sample_pixels(self, mask: Tensor, cameras: Tensor) -> Tensor:
         """Training pixels: `fg_fraction` of the rays from the dilated union mask, the rest from
         background pixels, all among pixels whose ray crosses the workspace box.
 
@@ -119,24 +119,22 @@ class NerfDecoder(nn.Module):
         f = torch.where(n_fg > 0, f, torch.zeros_like(f))
         weights = f * fg / n_fg.clamp_min(1) + (1 - f) * bg / n_bg.clamp_min(1)
         weights = torch.where(weights.sum(1, keepdim=True) > 0, weights, torch.ones_like(weights))
-        return torch.multinomial(weights, self.rays, replacement=True, generator=gen)
+        return torch.multinomial(weights, self.rays, replacement=True)
 
-    def loss(
-        self, encoder: nn.Module, batch: Batch, gen: torch.Generator | None
-    ) -> tuple[Tensor, dict[str, float]]:
+    def loss(self, encoder: nn.Module, batch: Batch) -> tuple[Tensor, dict[str, float]]:
         """||I^i o M_tot - D(z, K^i)||^2 on sampled rays of one random input view per scene."""
         z = encoder(batch.images, batch.masks, batch.cameras)
         b, v, h, w, _ = batch.images.shape
-        view = torch.randint(v, (b,), generator=gen, device="cpu").to(z.device)
+        view = torch.randint(v, (b,), device=z.device)
         ar = torch.arange(b, device=z.device)
         cams = batch.cameras[ar, view]
         target = batch.target[ar, view].reshape(b, h * w, 3)
-        idx = self.sample_pixels(batch.masks[ar, view].amax(1), cams, gen)
+        idx = self.sample_pixels(batch.masks[ar, view].amax(1), cams)
         pix = nerf.pixel_centres(h, w, z.device)[idx]  # [B, R, 2]
         origins, dirs = nerf.camera_rays(cams, pix)
         colour = self.render_rays(z, origins, dirs, perturb=True)
         mse = (colour.float() - target.gather(1, idx[..., None].expand(-1, -1, 3))).pow(2).mean()
-        return mse, {"mse": float(mse)}
+        return mse, {"mse": float(mse.detach())}
 
     @torch.no_grad()
     def reconstruct(self, z: Tensor, cameras: Tensor) -> Tensor:
@@ -156,7 +154,8 @@ class NerfDecoder(nn.Module):
     @torch.no_grad()
     def render_objects(self, z: Tensor, cameras: Tensor) -> Tensor:
         """Each latent rendered alone: [B, m, V, H, W, 3]."""
-        return torch.stack([self.reconstruct(z[:, j : j + 1], cameras) for j in range(z.shape[1])], 1)
+        alone = [self.reconstruct(z[:, j : j + 1], cameras) for j in range(z.shape[1])]
+        return torch.stack(alone, 1)
 
     def after_step(self, encoder: nn.Module) -> None:
         """No state besides the weights."""

@@ -80,7 +80,7 @@ class FieldEncoder(nn.Module):
         wv = vis[:, :, None, None]
         count = wv.sum(1)
         fused = (sampled * wv).sum(1) / count.clamp_min(1.0)
-        out = torch.cat([fused, count / v], 2)
+        out = torch.cat([fused, (count / v).expand(-1, mm, -1, -1)], 2)
         g = self.grid
         return out.reshape(b, mm, -1, g, g, g)
 

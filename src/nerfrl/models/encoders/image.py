@@ -47,7 +47,8 @@ def mlp(sizes: list[int]) -> nn.Sequential:
 class ImageEncoder(nn.Module):
     """z_j = h_MLP(mean_i g_MLP(E_CNN(I^i o M^i_j), K^i)) for every object j (global: union mask).
 
-    All objects x views x scenes go through one ResNet-18 call at `enc_res` pixels.
+    All objects x views x scenes go through one ResNet-18 call at `enc_res` pixels. GroupNorm by
+    default (see resnet.norm_layer): with BatchNorm, z of one scene would depend on the batch.
     """
 
     def __init__(
@@ -60,6 +61,7 @@ class ImageEncoder(nn.Module):
         views: tuple[int, ...] | list[int] | None = None,
         use_masks: bool = True,
         hidden: int = 256,
+        norm: str = "group",
     ) -> None:
         super().__init__()
         self.res = (int(res[0]), int(res[1]))
@@ -69,7 +71,7 @@ class ImageEncoder(nn.Module):
         self.views = None if views is None else tuple(int(v) for v in views)
         self.m_lat = objects if compositional else 1
         self.k = latent if compositional else latent * objects
-        self.cnn = ResNet18()
+        self.cnn = ResNet18(norm=norm)
         self.g = mlp([ResNet18.feature_dim + 12, hidden, hidden])
         self.h = mlp([hidden, hidden, self.k])
 

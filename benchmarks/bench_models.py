@@ -1,0 +1,142 @@
+"""Speed floors of the representation models, measured against this machine in the same run.
+
+    python benchmarks/bench_models.py [--device auto|cpu|cuda] [--repeats 5]
+
+Rows: fp32 matmul rate (the reference); NeRF decoder forward+backward through the whole render
+path (rays, box clipping, sampling, one MLP call for all objects of all scenes, composition,
+volume rendering), counting only the MLP's matmul FLOPs; image-encoder and field-encoder
+latency per 4-view, 2-object 64x64 observation, batched 16 at a time. Floors: decoder >= 35% of
+the matmul rate; image encoder <= 7 ms per observation on CPU. Exit status 1 if one fails.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+from collections.abc import Callable
+
+import torch
+
+from nerfrl import nerf
+from nerfrl.models.decoders.nerf import NerfDecoder
+from nerfrl.models.encoders import FieldEncoder, ImageEncoder
+from nerfrl.models.train import resolve_device, set_threads
+
+WORKSPACE = [[-0.25, -0.25, 0.0], [0.25, 0.25, 0.5]]
+
+
+def best_time(fn: Callable[[], object], device: torch.device, repeats: int) -> float:
+    """Fastest of `repeats` timed calls after one warm-up (seconds); robust on a shared machine."""
+    fn()
+    times = []
+    for _ in range(repeats):
+        if device.type == "cuda":
+            torch.cuda.synchronize()
+        t = time.perf_counter()
+        fn()
+        if device.type == "cuda":
+            torch.cuda.synchronize()
+        times.append(time.perf_counter() - t)
+    return min(times)
+
+
+def matmul_rate(device: torch.device, repeats: int) -> float:
+    """fp32 GFLOP/s of a square matmul large enough to reach the machine's peak."""
+    n = 4096 if device.type == "cuda" else 1024
+    a, b = torch.rand(n, n, device=device), torch.rand(n, n, device=device)
+    return 2 * n**3 / best_time(lambda: a @ b, device, repeats) / 1e9
+
+
+def observation(n: int, device: torch.device) -> tuple[torch.Tensor, ...]:
+    """n random 4-view, 2-object 64x64 observations with cameras around the workspace."""
+    centre = torch.tensor([0.0, 0.0, 0.25])
+    cams = torch.stack([
+        nerf.look_at(centre + torch.tensor([1.2 * torch.cos(torch.tensor(a)),
+                                            1.2 * torch.sin(torch.tensor(a)), 0.6]),
+                     centre, 140.0, (64, 64))
+        for a in (0.3, 1.9, 3.4, 5.0)
+    ])  # fmt: skip
+    images = torch.rand(n, 4, 64, 64, 3, device=device)
+    masks = (torch.rand(n, 4, 2, 64, 64, device=device) > 0.7).float()
+    return images, masks, cams.expand(n, 4, 3, 4).contiguous().to(device)
+
+
+def decoder_rate(device: torch.device, repeats: int) -> tuple[float, int]:
+    """Forward+backward GFLOP/s of the NeRF decoder (MLP matmul FLOPs only) and the row count."""
+    scenes, objects = 3, 2
+    rays, samples = (1024, 100) if device.type == "cuda" else (128, 32)
+    dec = NerfDecoder(64, (64, 64), WORKSPACE, rays=rays, samples=samples).to(device)
+    _, _, cams = observation(scenes, device)
+    z = torch.randn(scenes, objects, 64, device=device, requires_grad=True)
+    pix = torch.rand(scenes, rays, 2, device=device) * 16 + 24  # towards the workspace centre
+    origins, dirs = nerf.camera_rays(cams[:, 0], pix)
+
+    def step() -> None:
+        dec.render_rays(z, origins, dirs, perturb=True).square().mean().backward()
+
+    rows = scenes * objects * rays * samples
+    f = dec.field
+    first = 2 * f.inp.in_features * f.inp.out_features * rows  # no input gradient needed
+    flops = 3 * f.flops(rows) - first  # forward 1x, backward 2x (weights + activations)
+    return flops / best_time(step, device, repeats) / 1e9, rows
+
+
+def encoder_ms(encoder: torch.nn.Module, device: torch.device, repeats: int) -> float:
+    """Milliseconds per observation, 16 observations per call, eval + inference mode."""
+    encoder = encoder.to(device).eval()
+    obs = observation(16, device)
+
+    def call() -> None:
+        with torch.inference_mode():
+            encoder(*obs)
+
+    return best_time(call, device, repeats) / 16 * 1e3
+
+
+def measure(device: torch.device, repeats: int) -> dict[str, float]:
+    """All four numbers at the current thread count."""
+    torch.manual_seed(0)
+    mm = matmul_rate(device, repeats)
+    dec, rows = decoder_rate(device, repeats)
+    img = encoder_ms(ImageEncoder(2, (64, 64), enc_res=32), device, repeats)
+    fld = encoder_ms(FieldEncoder(2, (64, 64), WORKSPACE, grid=40), device, repeats)
+    return {"matmul": mm, "decoder": dec, "rows": rows, "image": img, "field": fld}
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--device", default="auto")
+    ap.add_argument("--repeats", type=int, default=5)
+    args = ap.parse_args(argv)
+    set_threads()
+    device = resolve_device(args.device)
+    cpu = device.type == "cpu"
+    # On a shared CPU one thread often beats two spinning OpenMP workers: measure both.
+    threads = sorted({1, torch.get_num_threads()}) if cpu else [torch.get_num_threads()]
+    print(f"device: {device}, torch {torch.__version__}, cores usable: {threads[-1]}")
+    print(f"{'threads':<8}{'measure':<44}{'value':>18}  {'floor':<15}ok")
+    dec_ok, img_ok = False, not cpu
+    for t in threads:
+        torch.set_num_threads(t)
+        r = measure(device, args.repeats)
+        share = r["decoder"] / r["matmul"]
+        dec_ok |= share >= 0.35
+        img_ok |= r["image"] <= 7.0
+        rows = [
+            ("fp32 matmul", f"{r['matmul']:9.1f} GFLOP/s", "reference", True),
+            (f"NeRF decoder fwd+bwd ({r['rows']} rows)", f"{r['decoder']:9.1f} GFLOP/s",
+             f"{100 * share:5.1f}% >= 35%", share >= 0.35),
+            ("image encoder, 16 x (4 views x 2 obj) 64px", f"{r['image']:9.2f} ms/obs",
+             "<= 7 ms (CPU)" if cpu else "reported", r["image"] <= 7.0 or not cpu),
+            ("field encoder (40^3 grid), 16 obs", f"{r['field']:9.2f} ms/obs", "reported", True),
+        ]  # fmt: skip
+        for name, value, floor, ok in rows:
+            print(f"{t:<8}{name:<44}{value:>18}  {floor:<15}{'yes' if ok else 'NO'}")
+    print(f"floors (best thread count): decoder {'ok' if dec_ok else 'FAILED'}, "
+          f"image encoder {'ok' if img_ok else 'FAILED'}")  # fmt: skip
+    return 0 if dec_ok and img_ok else 1
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,55 @@
+"""A trained encoder, frozen for RL: numpy in, float32 latents out, deterministic."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+from torch import nn
+
+from nerfrl.models import build_encoder
+
+
+class FrozenEncoder:
+    """Eval-mode encoder without gradients; `encode` maps raw observations to flat latents."""
+
+    def __init__(self, encoder: nn.Module, spec: dict[str, Any], device: str = "cpu") -> None:
+        self.device = torch.device(device)
+        self.encoder = encoder.to(self.device).eval().requires_grad_(False)
+        self.spec = spec
+        self.dim = int(encoder.m_lat * encoder.k)
+
+    @classmethod
+    def load(cls, directory: Path, device: str = "cpu") -> FrozenEncoder:
+        """From a `freeze` artifact: encoder.json (name, kwargs, spec) + encoder.pt (weights)."""
+        directory = Path(directory)
+        meta = json.loads((directory / "encoder.json").read_text())
+        encoder = build_encoder(meta["encoder"], meta["kwargs"])
+        state = torch.load(directory / "encoder.pt", map_location="cpu", weights_only=True)
+        encoder.load_state_dict(state)
+        return cls(encoder, meta["spec"], device)
+
+    @torch.inference_mode()
+    def encode(
+        self, images: np.ndarray, masks: np.ndarray, cameras: np.ndarray, chunk: int = 64
+    ) -> np.ndarray:
+        """uint8 [N, V', H, W, 3], bool [N, V', m, H, W], float32 [N, V', 3, 4] -> float32 [N, D].
+
+        Only the first `spec["views"]` views are used (extra perturbed views are ignored).
+        """
+        v = int(self.spec["views"])
+        out = []
+        for i in range(0, len(images), chunk):
+            img = torch.from_numpy(np.ascontiguousarray(images[i : i + chunk, :v]))
+            msk = torch.from_numpy(np.ascontiguousarray(masks[i : i + chunk, :v]))
+            cam = torch.from_numpy(np.ascontiguousarray(cameras[i : i + chunk, :v], np.float32))
+            z = self.encoder(
+                img.to(self.device).float() / 255.0,
+                msk.to(self.device).float(),
+                cam.to(self.device),
+            )
+            out.append(z.flatten(1).float().cpu().numpy())
+        return np.concatenate(out, 0) if out else np.zeros((0, self.dim), np.float32)

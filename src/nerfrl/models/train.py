@@ -1,0 +1,211 @@
+"""The pretraining loop: epochs over the training split, checkpoints, validation, figures."""
+
+from __future__ import annotations
+
+import csv
+import json
+import math
+import os
+import time
+from dataclasses import asdict
+from pathlib import Path
+from types import SimpleNamespace
+from typing import Any
+
+import numpy as np
+import torch
+from PIL import Image
+from torch import Tensor
+
+from nerfrl.models import AutoEncoder, ModelConfig, build_model, encoder_kwargs
+from nerfrl.models.data import Batch, Dataset, epoch_batches, split, to_batch
+
+
+def resolve_device(device: str) -> torch.device:
+    """'auto' -> cuda when available, else cpu."""
+    if device == "auto":
+        return torch.device("cuda" if torch.cuda.is_available() else "cpu")
+    return torch.device(device)
+
+
+def set_threads() -> None:
+    """Never more threads than the cores this process may run on (nor than already set: on a
+    busy shared machine one thread is often faster than two spinning OpenMP workers)."""
+    torch.set_num_threads(max(1, min(len(os.sched_getaffinity(0)), torch.get_num_threads())))
+
+
+def psnr(mse: float) -> float:
+    """Peak signal-to-noise ratio of images in [0, 1]."""
+    return float(-10.0 * math.log10(max(mse, 1e-10)))
+
+
+def checkpoint_epochs(wanted: tuple[int, ...], epochs: int) -> list[int]:
+    """The requested epochs that will be reached, plus the last one."""
+    return sorted({e for e in wanted if 0 < e <= epochs} | {epochs})
+
+
+@torch.no_grad()
+def evaluate(model: AutoEncoder, batch: Batch) -> tuple[dict[str, float], dict[str, Tensor]]:
+    """Validation metrics (and images for reconstructing decoders).
+
+    Reconstructions: masked PSNR per view (target I o M_tot), averaged over views and samples.
+    Contrastive: the InfoNCE loss and top-1 accuracy on the validation batch.
+    """
+    model.eval()
+    dec = model.decoder
+    if not dec.reconstructs:
+        _, metrics = model.loss(batch)
+        model.train()
+        return {f"val_{k}": v for k, v in metrics.items()}, {}
+    z = model.encoder(batch.images, batch.masks, batch.cameras)
+    recon = dec.reconstruct(z, batch.cameras).float().clamp(0, 1)
+    mse = (recon - batch.target).pow(2).mean((2, 3, 4))  # [B, V]
+    images = {"recon": recon}
+    if hasattr(dec, "render_objects") and z.shape[1] > 1:
+        images["objects"] = dec.render_objects(z, batch.cameras).float().clamp(0, 1)
+    model.train()
+    per_view = [psnr(float(x)) for x in mse.flatten()]
+    return {"val_psnr": float(np.mean(per_view)), "val_mse": float(mse.mean())}, images
+
+
+def save_grid(path: Path, batch: Batch, images: dict[str, Tensor]) -> None:
+    """Rows per sample: input views (masked targets), reconstructions, each object alone."""
+    rows = []
+    for b in range(batch.images.shape[0]):
+        rows.append(batch.target[b])
+        if "recon" in images:
+            rows.append(images["recon"][b])
+        if "objects" in images:
+            rows.extend(images["objects"][b])
+    grid = torch.cat([torch.cat(list(r), 1) for r in rows], 0)  # [rows*H, V*W, 3]
+    arr = (grid.cpu().numpy() * 255).round().clip(0, 255).astype(np.uint8)
+    scale = max(1, 256 // arr.shape[1] * 2)
+    Image.fromarray(arr).resize((arr.shape[1] * scale, arr.shape[0] * scale), Image.NEAREST).save(
+        path
+    )
+
+
+def plot_loss(path: Path, steps: list[int], losses: list[float]) -> None:
+    """Training loss against step (log scale)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(6, 3.5))
+    ax.plot(steps, losses, lw=0.8)
+    ax.set_xlabel("step")
+    ax.set_ylabel("training loss")
+    ax.set_yscale("log" if min(losses) > 0 else "linear")
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+
+
+def train(cfg: Any, ds: Dataset, out_dir: Path, progress: bool = True) -> dict[str, Any]:
+    """Train the encoder/decoder of `cfg` (a pretrain Config) on `ds`, writing into out_dir:
+    checkpoints/epoch_XXXX.pt + index.json, model.json, loss.csv/json/png, grids/epoch_XXXX.png.
+    """
+    mcfg: ModelConfig = cfg
+    t0 = time.perf_counter()
+    set_threads()
+    device = resolve_device(cfg.device)
+    torch.manual_seed(cfg.seed)
+    rng = np.random.default_rng(cfg.seed)
+    train_idx, val_idx = split(ds.episode, cfg.val_fraction, cfg.seed)
+    model = build_model(mcfg, ds.spec).to(device)
+    opt = torch.optim.Adam([p for p in model.parameters() if p.requires_grad], lr=cfg.lr)
+    amp = device.type == "cuda" and cfg.amp
+    dtype = torch.bfloat16 if amp and torch.cuda.is_bf16_supported() else torch.float16
+    scaler = torch.amp.GradScaler("cuda", enabled=amp and dtype == torch.float16)
+    val_pick = val_idx[: cfg.val_samples] if len(val_idx) else train_idx[: cfg.val_samples]
+    val_batch = to_batch(ds, val_pick, device)
+    ckpt_dir, grid_dir = out_dir / "checkpoints", out_dir / "grids"
+    ckpt_dir.mkdir(parents=True)
+    grid_dir.mkdir()
+    model_json = {
+        "encoder": cfg.encoder,
+        "decoder": cfg.decoder,
+        "encoder_kwargs": encoder_kwargs(mcfg, ds.spec),
+        "spec": {**ds.spec.__dict__},
+    }
+    (out_dir / "model.json").write_text(json.dumps(model_json, indent=1))
+    (out_dir / "config.json").write_text(json.dumps(asdict(cfg), indent=1))
+    wanted = checkpoint_epochs(tuple(cfg.checkpoints), cfg.epochs)
+    log: list[tuple[int, int, float]] = []
+    evals: dict[int, dict[str, float]] = {}
+    step = 0
+    from rich.progress import Progress
+
+    with Progress(disable=not progress, transient=True) as bar:
+        per_epoch = -(-len(train_idx) // cfg.batch)
+        task = bar.add_task(f"pretrain {cfg.encoder}+{cfg.decoder}", total=cfg.epochs * per_epoch)
+        for epoch in range(1, cfg.epochs + 1):
+            for idx in epoch_batches(train_idx, cfg.batch, rng):
+                if len(idx) < 2 and not model.decoder.reconstructs:
+                    continue  # InfoNCE needs negatives
+                batch = to_batch(ds, idx, device)
+                with torch.autocast(device.type, dtype=dtype, enabled=amp):
+                    loss, _ = model.loss(batch)
+                opt.zero_grad(set_to_none=True)
+                scaler.scale(loss).backward()
+                scaler.step(opt)
+                scaler.update()
+                model.decoder.after_step(model.encoder)
+                step += 1
+                log.append((step, epoch, float(loss.detach())))
+                bar.advance(task)
+            if epoch in wanted:
+                metrics, images = evaluate(model, val_batch)
+                evals[epoch] = metrics
+                torch.save(
+                    {"model": model.state_dict(), "epoch": epoch, "metrics": metrics},
+                    ckpt_dir / f"epoch_{epoch:04d}.pt",
+                )
+                save_grid(grid_dir / f"epoch_{epoch:04d}.png", val_batch, images)
+    key, sign = ("val_psnr", 1.0) if model.decoder.reconstructs else ("val_infonce", -1.0)
+    best = max(evals, key=lambda e: sign * evals[e][key])
+    index = {"epochs": sorted(evals), "best": best, "last": cfg.epochs, "metric": key,
+             "values": {str(e): evals[e] for e in sorted(evals)}}  # fmt: skip
+    (ckpt_dir / "index.json").write_text(json.dumps(index, indent=1))
+    with open(out_dir / "loss.csv", "w", newline="") as f:
+        w = csv.writer(f)
+        w.writerow(["step", "epoch", "loss"])
+        w.writerows(log)
+    (out_dir / "loss.json").write_text(json.dumps({"step": [s for s, _, _ in log],
+                                                   "loss": [x for _, _, x in log]}))  # fmt: skip
+    if log:
+        plot_loss(out_dir / "loss.png", [s for s, _, _ in log], [x for _, _, x in log])
+    final = evals[cfg.epochs]
+    return {
+        "final_loss": float(np.mean([x for *_, x in log[-10:]])) if log else float("nan"),
+        "first_loss": log[0][2] if log else float("nan"),
+        "steps": step,
+        "seconds": time.perf_counter() - t0,
+        "best_epoch": best,
+        "train_samples": len(train_idx),
+        "val_samples": len(val_idx),
+        **{k: float(v) for k, v in final.items()},
+    }
+
+
+def load_checkpoint(pretrain_dir: Path, which: str = "best") -> tuple[AutoEncoder, dict, int]:
+    """Rebuild the model of a pretrain artifact and load checkpoint `which`
+    ('best', 'last' or an epoch number). -> (model in eval mode on cpu, model.json, epoch)."""
+    from nerfrl.models.data import DataSpec
+
+    info = json.loads((pretrain_dir / "model.json").read_text())
+    index = json.loads((pretrain_dir / "checkpoints" / "index.json").read_text())
+    if which in ("best", "last"):
+        epoch = int(index[which])
+    elif which.isdigit() and int(which) in index["epochs"]:
+        epoch = int(which)
+    else:
+        raise ValueError(f"checkpoint {which!r} not found; valid: best, last, {index['epochs']}")
+    spec = DataSpec(**{**info["spec"], "objects": tuple(info["spec"]["objects"]),
+                       "res": tuple(info["spec"]["res"])})  # fmt: skip
+    cfg = SimpleNamespace(**json.loads((pretrain_dir / "config.json").read_text()))
+    model = build_model(cfg, spec)  # type: ignore[arg-type]
+    state = torch.load(pretrain_dir / "checkpoints" / f"epoch_{epoch:04d}.pt", map_location="cpu")
+    model.load_state_dict(state["model"])
+    return model.eval(), info, epoch

@@ -1,0 +1,86 @@
+"""Learning-curve figures: one run's curve (ppo artifact) and methods compared (paper figures)."""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+PAPER_COLOURS: dict[str, tuple[int, int, int]] = {
+    "NeRF-RL comp.+field": (255, 43, 10),
+    "NeRF-RL comp.+image": (36, 168, 87),
+    "NeRF-RL global+image": (8, 75, 131),
+    "Conv. Autoencoder, c": (14, 149, 148),
+    "Conv. Autoencoder, g": (176, 176, 176),
+    "CURL": (114, 61, 70),
+    "Multi-CURL": (96, 153, 45),
+    "Keypoints": (243, 167, 18),
+    "Pose": (148, 103, 189),
+    "Random": (0, 0, 0),
+}
+"""Method name (nerfrl.models.PAPER_NAMES, plus the state baselines) -> RGB of the paper's
+legends; Pose and Random are ours, not in the paper."""
+_SPARE = [(227, 119, 194), (140, 86, 75), (188, 189, 34), (23, 190, 207)]
+
+
+def colour(method: str, index: int = 0) -> tuple[float, float, float]:
+    """Matplotlib colour of a method; unknown methods get spare colours in order."""
+    rgb = PAPER_COLOURS.get(method, _SPARE[index % len(_SPARE)])
+    return (rgb[0] / 255, rgb[1] / 255, rgb[2] / 255)
+
+
+@dataclass(frozen=True)
+class MethodCurve:
+    """Mean success over runs with its confidence band, on a shared step grid."""
+
+    method: str
+    steps: np.ndarray
+    mean: np.ndarray
+    low: np.ndarray
+    high: np.ndarray
+    runs: int
+
+
+def _pyplot():
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    return plt
+
+
+def plot_run(steps: Sequence[int], success: Sequence[float], returns: Sequence[float],
+             path: Path, title: str) -> Path:
+    """One run's learning curve: success rate and mean return against environment steps."""
+    plt = _pyplot()
+    fig, (a, b) = plt.subplots(1, 2, figsize=(8, 3), constrained_layout=True)
+    a.plot(steps, success, marker="o", ms=3)
+    a.set(xlabel="environment steps", ylabel="success rate", ylim=(-0.02, 1.02))
+    b.plot(steps, returns, marker="o", ms=3, color="tab:orange")
+    b.set(xlabel="environment steps", ylabel="mean return")
+    fig.suptitle(title)
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+    return path
+
+
+def plot_methods(curves: Sequence[MethodCurve], stem: Path, title: str,
+                 confidence: float = 0.68) -> list[Path]:
+    """Mean success vs steps with a shaded band per method, written as PNG, SVG and PDF."""
+    plt = _pyplot()
+    fig, ax = plt.subplots(figsize=(6, 4), constrained_layout=True)
+    for i, c in enumerate(curves):
+        col = colour(c.method, i)
+        ax.plot(c.steps, c.mean, color=col, label=f"{c.method} (n={c.runs})", lw=1.8)
+        ax.fill_between(c.steps, c.low, c.high, color=col, alpha=0.25, lw=0)
+    ax.set(xlabel="environment steps", ylabel="success rate", ylim=(-0.02, 1.02), title=title)
+    ax.legend(fontsize=8, title=f"mean, {round(confidence * 100)}% CI", title_fontsize=8)
+    ax.grid(alpha=0.3)
+    paths = [stem.with_suffix(s) for s in (".png", ".svg", ".pdf")]
+    for p in paths:
+        fig.savefig(p, dpi=150)
+    plt.close(fig)
+    return paths

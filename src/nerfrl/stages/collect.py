@@ -1,0 +1,212 @@
+"""collect: the offline multi-view dataset the state representations are trained on.
+
+No trained policy is needed (paper Sec. 4.1, App. D): mug configurations are sampled uniformly
+(kept where mug and hook don't collide), the pusher moves in random directions biased towards the
+box, and the door's end-effector moves in random planar directions from random configurations.
+
+The n samples are cut into fixed-size shards, each with its own seed derived from (seed, shard),
+so the data does not depend on how many worker processes render them.
+"""
+
+from __future__ import annotations
+
+import multiprocessing
+import time
+from dataclasses import asdict, dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+VERSION = 1
+INPUTS: dict[str, str] = {}
+SUMMARY = ("env", "n", "views", "res", "seed")
+ENV_NAMES = ("mug", "push", "door")  # == nerfrl.envs.ENVS keys (not imported: no mujoco here)
+SHARD = 64  # samples per shard: fixes the data layout independently of `workers`
+CHUNK = 16  # samples per zarr chunk (divides SHARD, so shards write whole chunks)
+MAX_EPISODE = 200  # offline trajectories are cut after this many steps
+
+
+@dataclass(frozen=True)
+class Config:
+    """Dataset parameters; `workers` only decides how fast it is made (not part of the id)."""
+
+    env: str = "push"
+    n: int = 200
+    views: int = 4
+    res: int = 64
+    seed: int = 0
+    single_shape: bool = False
+    perturbed_views: bool = False
+    workers: int = 2
+
+    def __post_init__(self) -> None:
+        if self.env not in ENV_NAMES:
+            raise ValueError(f"unknown env {self.env!r}; valid: {', '.join(ENV_NAMES)}")
+        for name in ("n", "views", "res", "workers"):
+            if getattr(self, name) < 1:
+                raise ValueError(f"{name} must be >= 1, got {getattr(self, name)}")
+
+
+# Paper sizes: 10,000 mug and 50,000 door configurations (App. D); the pushing data set of the
+# compositional-NeRF preprint is not sized in the paper, 50,000 like door.
+PRESETS: dict[str, dict[str, dict[str, Any]]] = {
+    "tiny": {"mug": {"n": 32}, "push": {"n": 32}, "door": {"n": 32}},
+    "paper": {"mug": {"n": 10000}, "push": {"n": 50000}, "door": {"n": 50000}},
+}
+
+
+def _make_env(cfg: Config):
+    from nerfrl.envs import make
+
+    return make(cfg.env, views=cfg.views, res=cfg.res, single_shape=cfg.single_shape,
+                perturbed_views=cfg.perturbed_views).unwrapped
+
+
+def _unit(v: np.ndarray) -> np.ndarray:
+    return v / max(float(np.linalg.norm(v)), 1e-9)
+
+
+def _mug_samples(env, rng: np.random.Generator, count: int):
+    """Independent configurations: new shapes, mug uniformly in its box, no mug-hook contact."""
+    for i in range(count):
+        env.build(env.sample_shape())
+        lo, hi = env.bounds()
+        while not env.place(rng.uniform(lo, hi)):
+            pass
+        env._hangs = env.hangs()
+        yield i, 0
+
+
+def _push_samples(env, rng: np.random.Generator, count: int):
+    """Pusher moves in random directions biased towards the box; new box once it falls off."""
+    done, episode = 0, -1
+    while done < count:
+        env.reset(seed=int(rng.integers(2**31)))
+        episode += 1
+        direction = None
+        for step in range(MAX_EPISODE):
+            if done == count:
+                return
+            yield episode, step
+            done += 1
+            pusher = env.data.mocap_pos[0, :2].copy()
+            towards = _unit(env.box_pos[:2] - pusher)
+            if direction is None:
+                direction = _unit(towards + rng.normal(size=2))
+            nxt = pusher + direction * env.step_size
+            if np.any(nxt < env.pusher_lo[:2]) or np.any(nxt > env.pusher_hi[:2]):
+                direction = _unit(towards + rng.normal(size=2))
+            env._apply_action(direction * env.step_size)
+            if env._failed():
+                break
+
+
+def _door_samples(env, rng: np.random.Generator, count: int):
+    """Random handle, opening and end-effector height; the end-effector moves in a random
+    horizontal direction until it is stuck or leaves its box, then a new configuration."""
+    from nerfrl.envs.door import MAX_OPENING
+
+    done, episode = 0, -1
+    while done < count:
+        env.build(env.sample_shape())
+        env.set_config(rng.uniform(0.0, 0.8 * MAX_OPENING), env.free_pusher_position(rng))
+        episode += 1
+        angle = rng.uniform(0, 2 * np.pi)
+        direction = np.array([np.cos(angle), np.sin(angle), 0.0])
+        for step in range(MAX_EPISODE):
+            if done == count:
+                return
+            yield episode, step
+            done += 1
+            nxt = env.data.mocap_pos[0] + direction * env.step_size
+            if np.any(nxt < env.pusher_lo) or np.any(nxt > env.pusher_hi):
+                break
+            env._apply_action(direction * env.step_size)
+            if env.blocked:
+                break
+
+
+SAMPLERS = {"mug": _mug_samples, "push": _push_samples, "door": _door_samples}
+
+
+def _shard(job: tuple[dict[str, Any], int, int]) -> dict[str, np.ndarray]:
+    """Collect `count` samples of shard `index` (runs in a worker process)."""
+    cfg_dict, index, count = job
+    cfg = Config(**cfg_dict)
+    env = _make_env(cfg)
+    rng = np.random.default_rng([cfg.seed, index])
+    env.reset(seed=int(rng.integers(2**31)))
+    rows: dict[str, list[np.ndarray]] = {}
+    v = cfg.views
+    for episode, step in SAMPLERS[cfg.env](env, rng, count):
+        obs = env._obs()
+        row = {"images": obs["images"][:v], "masks": obs["masks"][:v],
+               "cameras": obs["cameras"][:v], "keypoints": obs["keypoints"],
+               "state": obs["state"], "shape_params": env.shape_params.astype(np.float32),
+               "episode": np.int64(episode), "step": np.int64(step),
+               "success": np.bool_(env._success())}
+        if cfg.perturbed_views:
+            row |= {"perturbed_images": obs["images"][v:], "perturbed_masks": obs["masks"][v:],
+                    "perturbed_cameras": obs["cameras"][v:]}
+        for k, x in row.items():
+            rows.setdefault(k, []).append(np.asarray(x))
+    env.close()
+    return {k: np.stack(x) for k, x in rows.items()}
+
+
+def _jobs(cfg: Config) -> list[tuple[dict[str, Any], int, int]]:
+    return [(asdict(cfg), i, min(SHARD, cfg.n - start))
+            for i, start in enumerate(range(0, cfg.n, SHARD))]
+
+
+def run(cfg: Config, inputs: dict[str, Path], out_dir: Path) -> dict[str, float | int | str]:
+    """Write out_dir/data.zarr (contract schema); returns throughput and content metrics."""
+    import zarr
+    from rich.progress import Progress
+
+    from nerfrl.envs import ENVS
+    from nerfrl.envs.scene import CONVENTION
+
+    cls = ENVS[cfg.env]
+    group = zarr.open_group(str(Path(out_dir) / "data.zarr"), mode="w", zarr_format=3)
+    arrays: dict[str, Any] = {}
+    jobs = _jobs(cfg)
+    t0 = time.perf_counter()
+    offset, episodes, successes = 0, 0, 0
+    with Progress(transient=True) as progress:
+        task = progress.add_task(f"collect {cfg.env}", total=cfg.n)
+        if cfg.workers == 1 or len(jobs) == 1:
+            results = map(_shard, jobs)
+            pool = None
+        else:
+            pool = multiprocessing.get_context("spawn").Pool(min(cfg.workers, len(jobs)))
+            results = pool.imap(_shard, jobs)
+        try:
+            for shard in results:
+                count = len(shard["step"])
+                shard["episode"] = shard["episode"] + episodes
+                episodes = int(shard["episode"].max()) + 1
+                successes += int(shard.pop("success").sum())
+                for k, x in shard.items():
+                    if k not in arrays:
+                        arrays[k] = group.create_array(
+                            k, shape=(cfg.n, *x.shape[1:]), dtype=x.dtype,
+                            chunks=(CHUNK, *x.shape[1:]))
+                    arrays[k][offset:offset + count] = x
+                offset += count
+                progress.update(task, advance=count)
+        finally:
+            if pool is not None:
+                pool.close()
+                pool.join()
+    seconds = time.perf_counter() - t0
+    group.attrs.update({
+        "env": cfg.env, "objects": list(cls.objects), "views": cfg.views,
+        "res": [cfg.res, cfg.res], "camera_names": [f"view{i}" for i in range(cfg.views)],
+        "convention": CONVENTION, "workspace": [list(w) for w in cls.workspace],
+        "single_shape": cfg.single_shape, "seed": cfg.seed, "n": cfg.n,
+        "perturbed_views": cfg.perturbed_views,
+    })
+    return {"n": cfg.n, "seconds": round(seconds, 3), "obs_per_s": round(cfg.n / seconds, 2),
+            "episodes": episodes, "success_fraction": successes / cfg.n, "shards": len(jobs)}

@@ -1,0 +1,143 @@
+"""Stage `compare`: learning curves of several ppo runs, grouped by method across seeds.
+
+Per environment, one curve per method: mean success over seeds against environment steps with a
+68% confidence band (as the paper's figures), as PNG, SVG and PDF. Per (env, method) a table of
+final success, area under the curve and the IQM of final success over seeds with a stratified
+bootstrap CI. Artifact: curves_<env>.{png,svg,pdf}, curves.csv, summary.csv, summary.md.
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import re
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+VERSION = 1
+INPUTS: dict[str, str] = {"runs": "ppo"}
+"""A variable number of ppo artifacts, passed as inputs "runs.0", "runs.1", ..."""
+SUMMARY = ("confidence",)
+
+
+@dataclass(frozen=True)
+class Config:
+    confidence: float = 0.68
+    """Band of the mean curve (paper: 68%)."""
+    ci: float = 0.95
+    """Confidence of the IQM's bootstrap interval."""
+    resamples: int = 2000
+    """Bootstrap resamples."""
+    seed: int = 0
+    """Seeds the bootstrap."""
+
+
+PRESETS: dict[str, dict[str, Any]] = {"tiny": {"resamples": 200}, "paper": {}}
+
+
+@dataclass(frozen=True)
+class Run:
+    env: str
+    method: str
+    seed: int
+    steps: np.ndarray
+    success: np.ndarray
+
+
+def load_runs(inputs: dict[str, Path]) -> list[Run]:
+    """Runs in the order of their slot index ("runs.0", "runs.1", ...; a lone "runs" too)."""
+    def index(key: str) -> int:
+        m = re.fullmatch(r"runs(?:\.(\d+))?", key)
+        if m is None:
+            raise ValueError(f"unexpected compare input {key!r}; expected runs.0, runs.1, ...")
+        return int(m.group(1) or 0)
+
+    runs = []
+    for key in sorted(inputs, key=index):
+        d = Path(inputs[key])
+        meta = json.loads((d / "ppo.json").read_text())
+        curve = json.loads((d / "curve.json").read_text())
+        runs.append(Run(meta["config"]["env"], meta["method"], int(meta["config"]["seed"]),
+                        np.array([p["step"] for p in curve], dtype=np.float64),
+                        np.array([p["success_rate"] for p in curve], dtype=np.float64)))
+    if not runs:
+        raise ValueError("compare needs at least one ppo run")
+    return runs
+
+
+def align(runs: list[Run]) -> tuple[np.ndarray, np.ndarray]:
+    """Success of each run on a common step grid: the union of their evaluation steps within the
+    range all runs cover, linearly interpolated (exact when runs share their eval steps).
+
+    -> (steps [points], success [runs, points]).
+    """
+    lo = max(r.steps[0] for r in runs)
+    hi = min(r.steps[-1] for r in runs)
+    grid = np.unique(np.concatenate([r.steps for r in runs]))
+    grid = grid[(grid >= lo) & (grid <= hi)]
+    return grid, np.stack([np.interp(grid, r.steps, r.success) for r in runs])
+
+
+def method_order(methods: set[str]) -> list[str]:
+    from nerfrl.plots import PAPER_COLOURS
+
+    known = [m for m in PAPER_COLOURS if m in methods]
+    return known + sorted(methods - set(known))
+
+
+def run(cfg: Config, inputs: dict[str, Path], out_dir: Path) -> dict[str, float | int | str]:
+    """Group runs by (env, method), draw mean curves with bands and write the tables."""
+    from nerfrl.plots import MethodCurve, plot_methods
+    from nerfrl.rl.stats import auc, iqm, mean_band, stratified_bootstrap_ci
+
+    runs = load_runs(inputs)
+    curve_rows: list[dict[str, Any]] = []
+    rows: list[dict[str, Any]] = []
+    for env in sorted({r.env for r in runs}):
+        curves = []
+        for method in method_order({r.method for r in runs if r.env == env}):
+            group = [r for r in runs if r.env == env and r.method == method]
+            steps, success = align(group)
+            mean, low, high = mean_band(success, cfg.confidence)
+            curves.append(MethodCurve(method, steps, mean, low, high, len(group)))
+            curve_rows += [{"env": env, "method": method, "step": int(s), "mean": m, "low": a,
+                            "high": b, "runs": len(group)}
+                           for s, m, a, b in zip(steps, mean, low, high, strict=True)]
+            final = success[:, -1]
+            areas = np.array([auc(steps, s) for s in success])
+            point, ci_lo, ci_hi = stratified_bootstrap_ci([final], iqm, cfg.ci, cfg.resamples,
+                                                          cfg.seed)
+            rows.append({"env": env, "method": method, "runs": len(group),
+                         "seeds": " ".join(str(r.seed) for r in group),
+                         "final_step": int(steps[-1]),
+                         "final_success": float(mean[-1]), "final_low": float(low[-1]),
+                         "final_high": float(high[-1]), "auc": float(areas.mean()),
+                         "iqm_final": point, "iqm_low": ci_lo, "iqm_high": ci_hi})
+        plot_methods(curves, out_dir / f"curves_{env}", env, cfg.confidence)
+    _write_csv(out_dir / "curves.csv", curve_rows)
+    _write_csv(out_dir / "summary.csv", rows)
+    (out_dir / "summary.md").write_text(_markdown(rows, cfg))
+    best = max(rows, key=lambda r: r["iqm_final"])
+    return {"runs": len(runs), "methods": len({r.method for r in runs}),
+            "best_method": best["method"], "best_iqm_final": best["iqm_final"]}
+
+
+def _write_csv(path: Path, rows: list[dict[str, Any]]) -> None:
+    with path.open("w", newline="") as f:
+        writer = csv.DictWriter(f, fieldnames=list(rows[0]))
+        writer.writeheader()
+        writer.writerows(rows)
+
+
+def _markdown(rows: list[dict[str, Any]], cfg: Config) -> str:
+    band, ci = round(cfg.confidence * 100), round(cfg.ci * 100)
+    lines = [f"| env | method | runs | final success (mean, {band}% CI) | AUC | "
+             f"IQM final ({ci}% CI) |", "|---|---|---|---|---|---|"]
+    for r in rows:
+        lines.append(f"| {r['env']} | {r['method']} | {r['runs']} | {r['final_success']:.3f} "
+                     f"[{r['final_low']:.3f}, {r['final_high']:.3f}] | {r['auc']:.3f} | "
+                     f"{r['iqm_final']:.3f} [{r['iqm_low']:.3f}, {r['iqm_high']:.3f}] |")
+    return "\n".join(lines) + "\n"

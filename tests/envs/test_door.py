@@ -1,0 +1,46 @@
+"""Door: the opening threshold, a pusher that cannot go through the door, pushing the handle."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from nerfrl.envs import make
+from nerfrl.envs.door import FACE_Y, OPEN_THRESHOLD, PUSHER_R
+
+
+def _env(opening: float, pusher) -> object:
+    env = make("door", res=16, views=1)
+    env.reset(seed=0)
+    env.build(np.array([0.0, 0.13, 0.03, 0.06, 0.04]))
+    env.set_config(opening, np.array(pusher, float))
+    return env
+
+
+def test_opening_threshold() -> None:
+    env = _env(OPEN_THRESHOLD + 0.005, [0.0, -0.2, 0.1])
+    _, reward, terminated, _, info = env.step(np.zeros(3, np.float32))
+    assert reward == 1.0 and terminated and info["success"]
+    env = _env(OPEN_THRESHOLD - 0.01, [0.0, -0.2, 0.1])
+    _, reward, terminated, _, _ = env.step(np.zeros(3, np.float32))
+    assert reward == 0.0 and not terminated
+    np.testing.assert_allclose(env._state(), [0.0, -0.2, 0.1, OPEN_THRESHOLD - 0.01], atol=1e-3)
+
+
+def test_pusher_cannot_pass_through_the_door() -> None:
+    env = _env(0.0, [0.05, -0.05, 0.2])  # in front of the panel, above the handle
+    for _ in range(5):
+        env.step(np.array([0.0, 1.0, 0.0], np.float32))
+    # stopped at the face (radius 0.015, at most 8 mm overlap) and reports it
+    assert FACE_Y - PUSHER_R < env.data.mocap_pos[0, 1] < FACE_Y - PUSHER_R + 0.0081
+    assert env.blocked and env.opening < 0.005
+
+
+def test_pushing_the_handle_opens_the_door() -> None:
+    # handle's left face at x = -0.015; pusher level with the handle, left of it
+    env = _env(0.0, [-0.06, FACE_Y - 0.02, 0.13])
+    for _ in range(4):
+        env.step(np.array([1.0, 0.0, 0.0], np.float32))
+    assert env.opening > 0.02
+    kp = env._keypoints()
+    np.testing.assert_allclose(kp[0], [env.opening, FACE_Y - 0.04, 0.13], atol=1e-6)
+    np.testing.assert_allclose(kp[4], env.data.mocap_pos[0])

@@ -1,0 +1,65 @@
+"""Encoders: parameter count, shapes, camera handling, gradient flow."""
+
+import pytest
+import torch
+
+from nerfrl.models import build_model
+from nerfrl.models.data import Dataset, to_batch
+from nerfrl.models.encoders import FieldEncoder, ImageEncoder
+from nerfrl.models.encoders.image import normalise_cameras
+from nerfrl.models.encoders.resnet import ResNet18
+from tests.models.conftest import tiny
+
+
+def test_resnet18_standard_parameter_count() -> None:
+    assert sum(p.numel() for p in ResNet18().parameters()) == 11_176_512
+    assert sum(p.numel() for p in ResNet18(classes=1000).parameters()) == 11_689_512
+    assert sum(p.numel() for p in ResNet18(norm="group").parameters()) == 11_176_512
+    assert ResNet18()(torch.rand(2, 3, 32, 32)).shape == (2, 512)
+
+
+def test_camera_normalisation_is_scale_free() -> None:
+    cams = torch.rand(2, 3, 3, 4) + 0.1
+    a = normalise_cameras(cams, (16, 16))
+    assert a.shape == (2, 3, 12)
+    assert torch.allclose(a, normalise_cameras(7.0 * cams, (16, 16)), atol=1e-6)
+
+
+@pytest.mark.parametrize("compositional", [True, False])
+def test_encoder_shapes(dataset: Dataset, compositional: bool) -> None:
+    b = to_batch(dataset, [0, 1, 2])
+    ws = [list(x) for x in dataset.spec.workspace]
+    image = ImageEncoder(2, (16, 16), 8, compositional, enc_res=16)
+    field = FieldEncoder(2, (16, 16), ws, 8, compositional, grid=4, features=8)
+    want = (3, 2, 8) if compositional else (3, 1, 16)
+    for enc in (image, field):
+        z = enc(b.images, b.masks, b.cameras)
+        assert z.shape == want and torch.isfinite(z).all()
+
+
+def test_image_encoder_latent_depends_only_on_its_own_scene(dataset: Dataset) -> None:
+    enc = ImageEncoder(2, (16, 16), 8, enc_res=16)
+    both = to_batch(dataset, [0, 3])
+    one = to_batch(dataset, [0])
+    z2 = enc(both.images, both.masks, both.cameras)
+    z1 = enc(one.images, one.masks, one.cameras)
+    assert torch.allclose(z2[:1], z1, atol=1e-5)
+
+
+def test_field_encoder_sees_grid_points_in_every_view(dataset: Dataset) -> None:
+    enc = FieldEncoder(2, (16, 16), [list(x) for x in dataset.spec.workspace], 8, grid=4)
+    b = to_batch(dataset, [0])
+    g = enc.feature_grid(b.images, b.masks, b.cameras)
+    assert g.shape == (1, 2, 33, 4, 4, 4)
+    assert torch.allclose(g[:, :, -1], torch.ones(1, 2, 4, 4, 4))  # all views see the workspace
+
+
+@pytest.mark.parametrize("encoder", ["image", "field"])
+def test_gradients_reach_the_encoder(dataset: Dataset, encoder: str) -> None:
+    torch.manual_seed(0)
+    model = build_model(tiny(encoder=encoder, decoder="comp-nerf"), dataset.spec)
+    loss, _ = model.loss(to_batch(dataset, [0, 1]))
+    loss.backward()
+    grads = [p.grad for p in model.encoder.parameters()]
+    assert all(g is not None for g in grads)
+    assert sum(float(g.abs().sum()) for g in grads) > 0

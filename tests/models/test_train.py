@@ -1,0 +1,73 @@
+"""Every Table 1 row learns on the tiny dataset; bad combinations fail with one clear line."""
+
+import numpy as np
+import pytest
+import torch
+
+from nerfrl.models import build_model, validate
+from nerfrl.models.data import Dataset, split, to_batch
+from tests.models.conftest import tiny
+
+# NeRF rows see foreground rays only (colour and density are learnt within a few dozen steps);
+# contrastive rows need more than 3 moments per batch to have negatives to tell apart.
+NERF = {"fg_fraction": 1.0, "dilate": 0, "rays": 32}
+ROWS = [
+    ("field", "comp-nerf", 1e-3, NERF, 3),  # NeRF-RL comp.+field
+    ("image", "comp-nerf", 1e-3, NERF, 3),  # NeRF-RL comp.+image
+    ("image", "global-nerf", 1e-3, NERF, 3),  # NeRF-RL global+image
+    ("image", "comp-conv", 3e-3, {}, 3),  # Conv. Autoencoder, c
+    ("image", "global-conv", 3e-3, {}, 3),  # Conv. Autoencoder, g
+    ("image", "curl", 3e-4, {}, 6),  # CURL
+    ("field", "multi-curl", 1e-3, {}, 6),  # Multi-CURL
+]
+
+
+@pytest.mark.parametrize(("encoder", "decoder", "lr", "kw", "n"), ROWS)
+def test_a_few_dozen_steps_lower_the_loss(
+    dataset: Dataset, encoder: str, decoder: str, lr: float, kw: dict, n: int
+) -> None:
+    torch.manual_seed(0)
+    model = build_model(tiny(encoder=encoder, decoder=decoder, **kw), dataset.spec)
+    batch = to_batch(dataset, list(range(0, 6, 6 // n)))
+    opt = torch.optim.Adam([p for p in model.parameters() if p.requires_grad], lr=lr)
+
+    def fixed_loss() -> float:
+        torch.manual_seed(1)  # the same rays / crops / view split before and after
+        with torch.no_grad():
+            return float(model.loss(batch)[0])
+
+    before = fixed_loss()
+    for _ in range(32):
+        loss, _ = model.loss(batch)
+        opt.zero_grad()
+        loss.backward()
+        opt.step()
+        model.decoder.after_step(model.encoder)
+    after = fixed_loss()
+    print(f"{encoder}+{decoder}: {before:.4f} -> {after:.4f}")
+    assert after < 0.8 * before
+
+
+@pytest.mark.parametrize(
+    ("encoder", "decoder", "message"),
+    [
+        ("image", "nope", "valid decoders: comp-nerf, global-nerf"),
+        ("nope", "comp-nerf", "valid encoders: image, field"),
+        ("field", "curl", "cannot train encoder 'field'; valid: image"),
+    ],
+)
+def test_invalid_combinations_raise_one_clear_line(encoder: str, decoder: str, message: str):
+    with pytest.raises(ValueError, match=message) as err:
+        validate(encoder, decoder)
+    assert "\n" not in str(err.value)
+
+
+def test_split_keeps_episodes_on_one_side() -> None:
+    episode = np.repeat(np.arange(20), 5)
+    train, val = split(episode, 0.2, seed=3)
+    assert len(train) + len(val) == 100 and len(np.intersect1d(train, val)) == 0
+    assert not set(episode[train]) & set(episode[val])
+    assert len(set(episode[val])) == 4
+    again = split(episode, 0.2, seed=3)
+    assert np.array_equal(again[1], val)
+    assert not np.array_equal(split(episode, 0.2, seed=4)[1], val)

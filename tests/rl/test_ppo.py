@@ -1,0 +1,54 @@
+from functools import partial
+from pathlib import Path
+
+import numpy as np
+
+from nerfrl.rl.ppo import (
+    Checkpoint,
+    TrainSettings,
+    best_checkpoint,
+    random_curve,
+    read_curve,
+    train,
+    write_curve,
+)
+from nerfrl.rl.wrapper import EncoderFeatures, StateFeatures
+from tests.rl.conftest import ProjectionEncoder, make_tiny
+
+TINY = TrainSettings(steps=128, seed=0, eval_every=64, eval_episodes=2, checkpoint_every=64,
+                     n_steps=32, batch_size=32)
+
+
+def test_tiny_ppo_on_latents_writes_curve_and_checkpoints(tmp_path: Path,
+                                                          encoder: ProjectionEncoder) -> None:
+    fn = partial(make_tiny, ("images", "masks", "cameras"))
+    res = train(fn, EncoderFeatures(encoder), TINY, tmp_path, n_envs=2, progress=False)
+    assert res.steps == 128
+    assert [p.step for p in res.curve] == [0, 64, 128]
+    assert all(p.eval_episodes == 2 and 0.0 <= p.success_rate <= 1.0 for p in res.curve)
+    assert res.curve[-1].episodes >= 128 // 16  # 16-step episodes at most
+    assert [c.step for c in res.checkpoints] == [64, 128]
+    for c in res.checkpoints:
+        assert (tmp_path / "checkpoints" / c.path).stat().st_size > 1000
+    write_curve(res.curve, tmp_path)
+    assert read_curve(tmp_path) == res.curve
+    header = (tmp_path / "curve.csv").read_text().splitlines()[0]
+    assert header == "step,success_rate,mean_return,episodes,eval_episodes"
+    assert res.steps_per_s > 0
+
+
+def test_training_is_deterministic_given_seed(tmp_path: Path) -> None:
+    fn = partial(make_tiny, ("keypoints",))
+    a = train(fn, StateFeatures("keypoints", 6), TINY, tmp_path / "a", n_envs=1, progress=False)
+    b = train(fn, StateFeatures("keypoints", 6), TINY, tmp_path / "b", n_envs=1, progress=False)
+    assert a.curve == b.curve
+
+
+def test_random_curve_and_best_checkpoint() -> None:
+    fn = partial(make_tiny, ("state",))
+    res = random_curve(fn, StateFeatures("state", 4), TINY, n_envs=2)
+    assert [p.step for p in res.curve] == [0, 64, 128] and res.checkpoints == []
+    assert all(np.isfinite(p.mean_return) for p in res.curve)
+    ck = [Checkpoint(50, "a", 0.2), Checkpoint(100, "b", 0.6), Checkpoint(150, "c", 0.6),
+          Checkpoint(200, "d", 0.4)]
+    assert best_checkpoint(ck).path == "c"

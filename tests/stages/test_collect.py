@@ -1,0 +1,112 @@
+"""collect: schema of data.zarr, determinism across worker counts, validation."""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+import zarr
+
+from nerfrl.stages import collect
+from nerfrl.stages.collect import Config
+
+
+def _arrays(path: Path) -> dict[str, np.ndarray]:
+    g = zarr.open_group(str(path / "data.zarr"), mode="r")
+    return {k: g[k][:] for k in g.array_keys()}
+
+
+def test_workers_do_not_change_the_bytes(tmp_path: Path) -> None:
+    n = collect.SHARD + 6  # two shards
+    metrics = {}
+    for w in (1, 2):
+        metrics[w] = collect.run(Config(env="push", n=n, res=16, workers=w, seed=3), {},
+                                 tmp_path / str(w))
+    a, b = _arrays(tmp_path / "1"), _arrays(tmp_path / "2")
+    assert sorted(a) == sorted(b)
+    for k in a:
+        assert a[k].dtype == b[k].dtype
+        np.testing.assert_array_equal(a[k], b[k])
+    assert metrics[1]["n"] == n and metrics[1]["shards"] == 2
+    assert metrics[1]["episodes"] == metrics[2]["episodes"] == len(np.unique(a["episode"]))
+    assert metrics[1]["obs_per_s"] > 0
+    # trajectories: steps count up within an episode, episodes are numbered in order
+    e, s = a["episode"], a["step"]
+    assert e[0] == 0 and np.all(np.diff(e) >= 0) and np.all(np.diff(e) <= 1)
+    assert np.all(s[1:][np.diff(e) == 0] == s[:-1][np.diff(e) == 0] + 1)
+    assert np.all(s[1:][np.diff(e) == 1] == 0)
+    other = collect.run(Config(env="push", n=8, res=16, workers=1, seed=4), {}, tmp_path / "4")
+    assert other["n"] == 8
+    assert not np.array_equal(_arrays(tmp_path / "4")["state"], a["state"][:8])
+
+
+@pytest.mark.parametrize("env", ["mug", "door"])
+def test_schema(tmp_path: Path, env: str) -> None:
+    cfg = Config(env=env, n=5, views=2, res=24, workers=1, perturbed_views=True)
+    metrics = collect.run(cfg, {}, tmp_path)
+    json.dumps(metrics)
+    g = zarr.open_group(str(tmp_path / "data.zarr"), mode="r")
+    m, k, s, p = {"mug": (2, 4, 3, 8), "door": (2, 5, 4, 5)}[env]
+    expect = {
+        "images": ((5, 2, 24, 24, 3), np.uint8), "masks": ((5, 2, m, 24, 24), np.bool_),
+        "cameras": ((5, 2, 3, 4), np.float32), "keypoints": ((5, k, 3), np.float32),
+        "state": ((5, s), np.float32), "shape_params": ((5, p), np.float32),
+        "episode": ((5,), np.int64), "step": ((5,), np.int64),
+        "perturbed_images": ((5, 2, 24, 24, 3), np.uint8),
+        "perturbed_masks": ((5, 2, m, 24, 24), np.bool_),
+        "perturbed_cameras": ((5, 2, 3, 4), np.float32),
+    }
+    assert sorted(g.array_keys()) == sorted(expect)
+    for name, (shape, dtype) in expect.items():
+        assert g[name].shape == shape and g[name].dtype == dtype, name
+        assert g[name].chunks[0] == collect.CHUNK and g[name].compressors
+    attrs = dict(g.attrs)
+    assert attrs["env"] == env and attrs["views"] == 2 and attrs["res"] == [24, 24]
+    assert attrs["objects"] == list({"mug": ("mug", "hook"), "door": ("door", "pusher")}[env])
+    assert attrs["camera_names"] == ["view0", "view1"] and "row 0 is the top" in attrs["convention"]
+    assert attrs["n"] == 5 and attrs["seed"] == 0 and attrs["perturbed_views"] is True
+    assert attrs["single_shape"] is False and np.array(attrs["workspace"]).shape == (2, 3)
+    masks = g["masks"][:]
+    assert np.all(masks.any(axis=(1, 3, 4)).mean(0) >= 0.8)  # objects seen in some view
+    assert not np.allclose(g["cameras"][:], g["perturbed_cameras"][:])
+    assert len(np.unique(g["shape_params"][:], axis=0)) > 1  # new shapes per configuration
+    if env == "mug":  # independent configurations, each its own "episode"
+        np.testing.assert_array_equal(g["episode"][:], np.arange(5))
+        np.testing.assert_array_equal(g["state"][:], g["keypoints"][:, 0])
+
+
+def test_mug_samples_are_collision_free() -> None:
+    from nerfrl.envs import make
+
+    env = make("mug", res=16, views=1)
+    env.reset(seed=0)
+    rng = np.random.default_rng(0)
+    for _ in collect._mug_samples(env, rng, 5):
+        assert env.penetration(env.mug_geoms) <= 1e-4
+
+
+def test_validation_and_presets() -> None:
+    with pytest.raises(ValueError, match="mug, push, door"):
+        Config(env="cartpole")
+    with pytest.raises(ValueError, match="n must be"):
+        Config(n=0)
+    assert {f.name for f in dataclasses.fields(Config)} >= {"env", "n", "workers", "seed"}
+    assert collect.SUMMARY == ("env", "n", "views", "res", "seed") and collect.INPUTS == {}
+    for preset in collect.PRESETS.values():
+        assert sorted(preset) == sorted(collect.ENV_NAMES)
+        for env, overrides in preset.items():
+            Config(env=env, **overrides)
+    assert collect.PRESETS["paper"]["mug"]["n"] == 10000
+    assert collect.PRESETS["paper"]["door"]["n"] == 50000
+
+
+def test_import_is_light() -> None:
+    code = ("import sys, nerfrl.stages.collect; "
+            "print('mujoco' in sys.modules, 'torch' in sys.modules)")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    assert out.stdout.split() == ["False", "False"]

@@ -1,0 +1,64 @@
+import csv
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from nerfrl.stages import compare
+
+STEPS = [0, 100, 200]
+CURVES = {  # method -> per-seed success at STEPS
+    "NeRF-RL comp.+image": [[0.0, 0.5, 0.9], [0.1, 0.6, 1.0], [0.0, 0.4, 0.8]],
+    "Keypoints": [[0.0, 0.2, 0.4], [0.0, 0.4, 0.6]],
+}
+
+
+def _fake_runs(root: Path) -> dict[str, Path]:
+    inputs, i = {}, 0
+    for method, runs in CURVES.items():
+        for seed, success in enumerate(runs):
+            d = root / f"run{i}"
+            d.mkdir()
+            (d / "ppo.json").write_text(json.dumps(
+                {"config": {"env": "push", "seed": seed}, "method": method}))
+            (d / "curve.json").write_text(json.dumps(
+                [{"step": s, "success_rate": v, "mean_return": v, "episodes": 0,
+                  "eval_episodes": 30} for s, v in zip(STEPS, success, strict=True)]))
+            inputs[f"runs.{i}"] = d
+            i += 1
+    return inputs
+
+
+def test_compare_draws_mean_and_band(tmp_path: Path) -> None:
+    out = tmp_path / "out"
+    out.mkdir()
+    m = compare.run(compare.Config(resamples=300), _fake_runs(tmp_path), out)
+    assert m == {"runs": 5, "methods": 2, "best_method": "NeRF-RL comp.+image",
+                 "best_iqm_final": pytest.approx(0.9)}
+    for ext in ("png", "svg", "pdf"):
+        assert (out / f"curves_push.{ext}").stat().st_size > 1000
+    rows = list(csv.DictReader((out / "curves.csv").open()))
+    nerf = [r for r in rows if r["method"] == "NeRF-RL comp.+image"]
+    v = np.array(CURVES["NeRF-RL comp.+image"])
+    half = 0.994458 * v.std(axis=0, ddof=1) / np.sqrt(3)
+    np.testing.assert_allclose([float(r["mean"]) for r in nerf], v.mean(axis=0), atol=1e-9)
+    np.testing.assert_allclose([float(r["high"]) for r in nerf], v.mean(axis=0) + half, atol=1e-6)
+    np.testing.assert_allclose([float(r["low"]) for r in nerf], v.mean(axis=0) - half, atol=1e-6)
+    summary = {r["method"]: r for r in csv.DictReader((out / "summary.csv").open())}
+    kp = summary["Keypoints"]
+    assert float(kp["final_success"]) == pytest.approx(0.5)
+    assert float(kp["auc"]) == pytest.approx(np.mean([40 / 200, 70 / 200]))  # trapezoid / span
+    assert float(kp["iqm_low"]) <= float(kp["iqm_final"]) <= float(kp["iqm_high"])
+    assert summary["NeRF-RL comp.+image"]["seeds"] == "0 1 2"
+    assert "| push | Keypoints | 2 | 0.500" in (out / "summary.md").read_text()
+
+
+def test_runs_on_different_eval_steps_are_interpolated() -> None:
+    a = compare.Run("push", "x", 0, np.array([0.0, 100, 200]), np.array([0.0, 0.5, 1.0]))
+    b = compare.Run("push", "x", 1, np.array([0.0, 50, 150]), np.array([0.0, 0.5, 1.0]))
+    grid, success = compare.align([a, b])
+    np.testing.assert_array_equal(grid, [0, 50, 100, 150])
+    np.testing.assert_allclose(success, [[0, 0.25, 0.5, 0.75], [0, 0.5, 0.75, 1.0]])
+    with pytest.raises(ValueError, match="unexpected compare input"):
+        compare.load_runs({"other": Path(".")})

@@ -1,0 +1,64 @@
+import csv
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+from PIL import Image
+
+from nerfrl.rl.evaluate import TEST_SEED_BASE
+from nerfrl.stages import eval as ev
+from nerfrl.stages import ppo
+from tests.rl.conftest import TinyEnv
+from tests.stages.test_ppo import TINY, tiny_encoder_run
+
+
+def test_eval_with_high_mask_perturbation_and_video(monkeypatch, tmp_path: Path) -> None:
+    ppo_dir, _, enc = tiny_encoder_run(monkeypatch, tmp_path)
+    enc.calls.clear()
+    out = tmp_path / "eval"
+    out.mkdir()
+    cfg = ev.Config(episodes=2, checkpoint="best", mask_perturb="high", video=1, n_envs=1)
+    m = ev.run(cfg, {"policy": ppo_dir}, out)
+    assert m["episodes"] == 2 and m["mask_perturb"] == "high"
+    assert m["checkpoint_step"] in (64, 128) and m["ci_low"] <= m["success_rate"] <= m["ci_high"]
+    rows = list(csv.DictReader((out / "episodes.csv").open()))
+    assert [int(r["seed"]) for r in rows] == [TEST_SEED_BASE, TEST_SEED_BASE + 1]
+    assert json.loads((out / "eval.json").read_text())["success_rate"] == m["success_rate"]
+    gif = Image.open(out / "videos" / "episode_000.gif")
+    assert gif.size == (2 * 16, 2 * 16)  # views, and below them the views cut to the masks
+    total_ms = 0
+    for k in range(gif.n_frames):  # PIL merges identical frames, so count time, not frames
+        gif.seek(k)
+        total_ms += gif.info["duration"]
+    assert total_ms == 100 * int(rows[0]["length"])  # one 10 fps frame per step
+    # the encoder saw the env's own images and perturbed (strictly smaller) masks
+    first, _ = TinyEnv().reset(seed=TEST_SEED_BASE)
+    seen = enc.calls[0]
+    np.testing.assert_array_equal(seen["images"][0], first["images"])
+    assert (seen["masks"][0] <= first["masks"]).all()
+    assert seen["masks"][0].sum() < first["masks"].sum()
+
+
+def test_checkpoint_selection(tmp_path: Path) -> None:
+    (tmp_path / "checkpoints.json").write_text(json.dumps(
+        [{"step": 50, "path": "a.zip", "success_rate": 0.5},
+         {"step": 100, "path": "b.zip", "success_rate": 0.7},
+         {"step": 150, "path": "c.zip", "success_rate": 0.1}]))
+    assert ev.select_checkpoint(tmp_path, "best") == (100, tmp_path / "checkpoints" / "b.zip")
+    assert ev.select_checkpoint(tmp_path, "last")[0] == 150
+    assert ev.select_checkpoint(tmp_path, "50")[0] == 50
+    with pytest.raises(ValueError, match="no checkpoint at step 75"):
+        ev.select_checkpoint(tmp_path, "75")
+
+
+def test_state_policy_cannot_take_mask_perturbation(tmp_path: Path) -> None:
+    kp = tmp_path / "kp"
+    kp.mkdir()
+    ppo.run(ppo.Config(env="push", state="keypoints", n_envs=1, **TINY), {}, kp)
+    out = tmp_path / "eval"
+    out.mkdir()
+    with pytest.raises(ValueError, match="need an encoder"):
+        ev.run(ev.Config(mask_perturb="low"), {"policy": kp}, out)
+    m = ev.run(ev.Config(episodes=2, checkpoint="last", n_envs=1), {"policy": kp}, out)
+    assert m["method"] == "Keypoints" and m["checkpoint_step"] == 128 and m["episodes"] == 2

@@ -1,0 +1,71 @@
+"""Freezing: bitwise-deterministic latents, artifact layout, the render stage on top."""
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+
+from nerfrl.models.data import load, write_synthetic
+from nerfrl.models.frozen import FrozenEncoder
+from nerfrl.stages import freeze, pretrain, render
+from tests.models.conftest import tiny
+
+
+@pytest.fixture(scope="module")
+def pretrained(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """A 1-epoch image+comp-nerf pretrain artifact on the synthetic spheres."""
+    torch.set_num_threads(1)
+    data = tmp_path_factory.mktemp("collect")
+    write_synthetic(data / "data.zarr", n=4, views=2, res=16, seed=2)
+    out = tmp_path_factory.mktemp("pretrain")
+    pretrain.run(tiny(encoder="image", decoder="comp-nerf", epochs=1), {"data": data}, out)
+    return out
+
+
+def test_freeze_is_bitwise_deterministic(pretrained: Path, tmp_path: Path) -> None:
+    a, b = tmp_path / "a", tmp_path / "b"
+    a.mkdir()
+    b.mkdir()
+    metrics = freeze.run(freeze.Config(checkpoint="last"), {"pretrain": pretrained}, a)
+    freeze.run(freeze.Config(checkpoint="1"), {"pretrain": pretrained}, b)
+    assert metrics["dim"] == 128 and metrics["method"] == "NeRF-RL comp.+image"
+    assert (a / "latent_stats.npz").read_bytes() == (b / "latent_stats.npz").read_bytes()
+    meta = json.loads((a / "encoder.json").read_text())
+    assert meta["spec"]["views"] == 2 and meta["spec"]["res"] == [16, 16]
+    assert meta["spec"]["objects"] == ["red", "blue"] and len(meta["spec"]["cameras"]) == 2
+    ds = load(Path(json.loads((pretrained / "data_ref.json").read_text())["data"]))
+    e1, e2 = FrozenEncoder.load(a), FrozenEncoder.load(b)
+    z1 = e1.encode(ds.images, ds.masks, ds.cameras)
+    z2 = e2.encode(ds.images, ds.masks, ds.cameras)
+    assert z1.dtype == np.float32 and z1.shape == (4, e1.dim) and np.array_equal(z1, z2)
+    one = e1.encode(ds.images[1:2], ds.masks[1:2], ds.cameras[1:2])  # batch-independent latents
+    assert np.allclose(z1[1:2], one, atol=1e-5)
+    assert not e1.encoder.training and not any(p.requires_grad for p in e1.encoder.parameters())
+    stats = np.load(a / "latent_stats.npz")
+    assert np.allclose(stats["mean"], z1.mean(0), atol=1e-6)
+
+
+def test_freeze_rejects_unknown_checkpoint(pretrained: Path, tmp_path: Path) -> None:
+    with pytest.raises(ValueError, match="valid: best, last"):
+        freeze.run(freeze.Config(checkpoint="7"), {"pretrain": pretrained}, tmp_path)
+
+
+def test_render_writes_views_and_orbit(pretrained: Path, tmp_path: Path) -> None:
+    metrics = render.run(render.Config(frames=3), {"pretrain": pretrained}, tmp_path)
+    assert metrics == {"epoch": 1, "views": 2, "frames": 3, "objects": 2}
+    from PIL import Image
+
+    views = Image.open(tmp_path / "views.png")
+    assert views.size == (2 * 16, 4 * 16)  # input, composed, each object alone
+    assert Image.open(tmp_path / "orbit.gif").n_frames == 3
+
+
+def test_orbit_starts_at_the_first_camera() -> None:
+    from nerfrl import nerf
+
+    eye, target = torch.tensor([1.0, 0.5, 0.7]), torch.tensor([0.0, 0.0, 0.25])
+    cam = nerf.look_at(eye, target, 30.0, (16, 16))
+    orbit = render.orbit_cameras(cam, [[-0.25, -0.25, 0.0], [0.25, 0.25, 0.5]], 4, (16, 16))
+    assert torch.allclose(orbit[0], cam, atol=1e-4)

@@ -1,0 +1,107 @@
+import dataclasses
+import json
+from pathlib import Path
+
+import pytest
+
+from nerfrl.stages import ppo
+from tests.rl.conftest import install_doubles
+
+TINY = dict(steps=128, eval_every=64, eval_episodes=2, checkpoint_every=64, n_steps=32,
+            batch_size=32)
+
+
+def tiny_encoder_run(monkeypatch: pytest.MonkeyPatch, root: Path) -> tuple[Path, dict, object]:
+    """A ppo artifact on the test env and (spy) test encoder (shared with the eval tests)."""
+    enc, enc_dir = install_doubles(monkeypatch, root)
+    out = root / "ppo"
+    out.mkdir()
+    cfg = ppo.Config(env="tiny", views=2, res=16, n_envs=1, normalize=True, **TINY)
+    return out, ppo.run(cfg, {"encoder": enc_dir}, out), enc
+
+
+def test_encoder_run_writes_curve_checkpoints_and_refs(monkeypatch, tmp_path: Path) -> None:
+    out, metrics, _ = tiny_encoder_run(monkeypatch, tmp_path)
+    for name in ("curve.csv", "curve.json", "curve.png", "checkpoints.json", "ppo.json"):
+        assert (out / name).stat().st_size > 0
+    curve = json.loads((out / "curve.json").read_text())
+    assert [p["step"] for p in curve] == [0, 64, 128]
+    cks = json.loads((out / "checkpoints.json").read_text())
+    assert [c["step"] for c in cks] == [64, 128]
+    assert all((out / "checkpoints" / c["path"]).is_file() for c in cks)
+    ref = json.loads((out / "encoder_ref.json").read_text())
+    assert Path(ref["path"]) == (tmp_path / "frozen").absolute()
+    meta = json.loads((out / "ppo.json").read_text())
+    assert meta["method"] == metrics["method"] == "NeRF-RL comp.+image" and meta["dim"] == 8
+    assert metrics["steps"] == 128 and metrics["final_success"] == curve[-1]["success_rate"]
+    assert metrics["best_success"] == max(p["success_rate"] for p in curve)
+
+
+def test_config_must_match_encoder_spec(monkeypatch, tmp_path: Path) -> None:
+    _, enc_dir = install_doubles(monkeypatch, tmp_path)
+    with pytest.raises(ValueError, match="env: config push vs encoder tiny"):
+        ppo.run(ppo.Config(env="push", views=2, res=16), {"encoder": enc_dir}, tmp_path)
+    with pytest.raises(ValueError, match="views: config 4 vs encoder 2"):
+        ppo.run(ppo.Config(env="tiny", res=16), {"encoder": enc_dir}, tmp_path)
+    with pytest.raises(ValueError, match="encoder input"):
+        ppo.run(ppo.Config(), {}, tmp_path)
+    with pytest.raises(ValueError, match="not both"):
+        ppo.run(ppo.Config(env="tiny", views=2, res=16, state="keypoints"),
+                {"encoder": enc_dir}, tmp_path)
+
+
+def test_keypoints_and_random_runs_on_push(tmp_path: Path) -> None:
+    kp = tmp_path / "kp"
+    kp.mkdir()
+    m = ppo.run(ppo.Config(env="push", state="keypoints", n_envs=1, **TINY), {}, kp)
+    assert m["method"] == "Keypoints" and m["steps"] == 128 and m["steps_per_s"] > 0
+    assert json.loads((kp / "ppo.json").read_text())["dim"] == 27  # 9 keypoints x 3
+    rnd = tmp_path / "rnd"
+    rnd.mkdir()
+    m = ppo.run(ppo.Config(env="push", state="random", n_envs=1, **TINY), {}, rnd)
+    curve = json.loads((rnd / "curve.json").read_text())
+    assert m["method"] == "Random" and [p["step"] for p in curve] == [0, 64, 128]
+    assert json.loads((rnd / "checkpoints.json").read_text()) == []
+
+
+def test_presets_are_config_fields_and_module_conventions() -> None:
+    names = {f.name for f in dataclasses.fields(ppo.Config)}
+    assert all(set(p) <= names for p in ppo.PRESETS.values())
+    assert ppo.VERSION == 1 and ppo.INPUTS == {"encoder": "freeze"}
+    assert ppo.SUMMARY == ("env", "state", "steps", "seed")
+    assert ppo.env_kwargs(ppo.Config(state="pose"))["single_shape"] is True
+
+
+def real_frozen_dir(root: Path) -> Path:
+    """A freeze-style directory around nerfrl.models' image encoder with random weights."""
+    import torch
+
+    from nerfrl.models import build_encoder
+
+    kwargs = {"objects": 2, "res": [32, 32], "latent": 16, "hidden": 32}
+    torch.manual_seed(0)
+    d = root / "frozen_real"
+    d.mkdir()
+    torch.save(build_encoder("image", kwargs).eval().state_dict(), d / "encoder.pt")
+    spec = {"env": "push", "objects": ["box", "pusher"], "views": 2, "res": [32, 32]}
+    (d / "encoder.json").write_text(json.dumps(
+        {"encoder": "image", "decoder": "comp-nerf", "kwargs": kwargs, "spec": spec}))
+    return d
+
+
+def test_real_frozen_encoder_on_push(tmp_path: Path) -> None:
+    from nerfrl.stages import eval as ev
+
+    enc_dir = real_frozen_dir(tmp_path)
+    out = tmp_path / "ppo"
+    out.mkdir()
+    cfg = ppo.Config(env="push", views=2, res=32, n_envs=1, device="cpu",
+                     **{**TINY, "eval_episodes": 1})
+    m = ppo.run(cfg, {"encoder": enc_dir}, out)
+    assert m["method"] == "NeRF-RL comp.+image" and m["steps"] == 128
+    assert json.loads((out / "ppo.json").read_text())["dim"] == 2 * 16
+    ev_out = tmp_path / "eval"
+    ev_out.mkdir()
+    e = ev.run(ev.Config(episodes=1, mask_perturb="low", n_envs=1, device="cpu"),
+               {"policy": out}, ev_out)
+    assert e["episodes"] == 1 and e["method"] == "NeRF-RL comp.+image"

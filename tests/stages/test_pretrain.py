@@ -1,0 +1,64 @@
+"""The pretrain stage core: artifact layout, checkpoint index, metrics, fast import."""
+
+import csv
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+import torch
+
+from nerfrl.models.data import write_synthetic
+from nerfrl.stages import pretrain
+from tests.models.conftest import tiny
+
+
+@pytest.fixture(scope="module")
+def data_dir(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    torch.set_num_threads(1)  # shared test machine: no OpenMP spin contention
+    root = tmp_path_factory.mktemp("collect")
+    write_synthetic(root / "data.zarr", n=6, views=2, res=16, seed=1)
+    return root
+
+
+def test_pretrain_writes_checkpoints_curves_grids_and_metrics(data_dir: Path, tmp_path: Path):
+    cfg = tiny(encoder="field", decoder="comp-nerf", epochs=3, checkpoints=(1, 2, 30))
+    metrics = pretrain.run(cfg, {"data": data_dir}, tmp_path)
+    index = json.loads((tmp_path / "checkpoints" / "index.json").read_text())
+    assert index["epochs"] == [1, 2, 3] and index["last"] == 3 and index["metric"] == "val_psnr"
+    assert index["best"] == max(index["epochs"], key=lambda e: index["values"][str(e)]["val_psnr"])
+    for e in (1, 2, 3):
+        assert (tmp_path / "checkpoints" / f"epoch_{e:04d}.pt").is_file()
+        assert (tmp_path / "grids" / f"epoch_{e:04d}.png").is_file()
+    rows = list(csv.DictReader(open(tmp_path / "loss.csv")))
+    train_samples = metrics["train_samples"]
+    assert len(rows) == metrics["steps"] == 3 * -(-train_samples // cfg.batch)
+    assert (tmp_path / "loss.png").is_file() and (tmp_path / "loss.json").is_file()
+    assert json.loads((tmp_path / "data_ref.json").read_text())["data"] == str(data_dir.resolve())
+    assert metrics["val_samples"] > 0 and 5.0 < metrics["val_psnr"] < 60.0
+    assert json.loads((tmp_path / "metrics.json").read_text()) == json.loads(json.dumps(metrics))
+
+
+def test_contrastive_pretrain_marks_best_by_validation_loss(data_dir: Path, tmp_path: Path):
+    cfg = tiny(encoder="field", decoder="multi-curl", epochs=2, checkpoints=(1,), batch=4)
+    metrics = pretrain.run(cfg, {"data": data_dir}, tmp_path)
+    index = json.loads((tmp_path / "checkpoints" / "index.json").read_text())
+    assert index["metric"] == "val_infonce" and index["epochs"] == [1, 2]
+    assert "val_infonce" in metrics and metrics["steps"] == 2
+
+
+def test_unknown_decoder_fails_before_writing(data_dir: Path, tmp_path: Path) -> None:
+    with pytest.raises(ValueError, match="valid decoders"):
+        pretrain.run(tiny(decoder="gan"), {"data": data_dir}, tmp_path)
+    assert list(tmp_path.iterdir()) == []
+
+
+def test_stage_modules_do_not_import_torch_at_import_time() -> None:
+    code = ("import sys, nerfrl.stages.pretrain, nerfrl.stages.freeze, nerfrl.stages.render; "
+            "print('torch' in sys.modules)")  # fmt: skip
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    assert out.stdout.strip() == "False"
+    assert pretrain.INPUTS == {"data": "collect"} and pretrain.VERSION == 1
+    assert set(pretrain.PRESETS) == {"tiny", "paper"}
+    assert all(hasattr(pretrain.Config, k) for k in pretrain.SUMMARY)
