@@ -1,8 +1,9 @@
 """Environment speed and solvability benchmark (all numbers measured in this one run).
 
-Floor: one push / door step with a full 4-view 64x64 observation (RGB + masks, physics
-included) must cost at most 1.5x a bare 4-view RGB + segmentation render of a minimal two-body
-scene with the naive `mujoco.Renderer`. Exits 1 when the floor fails.
+Floor: one step of every env (a mug step includes its virtual drop) with a full 4-view 64x64
+observation (RGB + masks, physics included) must cost at most 1.5x a bare 4-view RGB +
+segmentation render of a minimal two-body scene with the naive `mujoco.Renderer`. Exits 1
+when the floor fails.
 
     MUJOCO_GL=egl python benchmarks/bench_envs.py [--episodes 30] [--collect 128]
 """
@@ -21,6 +22,7 @@ os.environ.setdefault("MUJOCO_GL", "egl")
 
 import mujoco  # noqa: E402
 import numpy as np  # noqa: E402
+from common import report  # noqa: E402
 
 from nerfrl.envs import ENVS, make  # noqa: E402
 from nerfrl.envs.scene import cameras_xml  # noqa: E402
@@ -151,30 +153,38 @@ def main() -> int:
     base_default = naive_ms(fast_visuals=False)
     print(f"naive mujoco.Renderer, {VIEWS} views {RES}x{RES} RGB+seg, minimal scene: "
           f"{base:.2f} ms (no shadows/MSAA), {base_default:.2f} ms (MuJoCo default visuals)")
-    print(f"floor: env step <= {FLOOR} x {base:.2f} = {FLOOR * base:.2f} ms (push, door)\n")
+    print(f"floor: env step <= {FLOOR} x {base:.2f} = {FLOOR * base:.2f} ms "
+          "(every env; a mug step includes its virtual drop)\n")
     header = (f"{'env':6} {'step ms':>8} {'obs/s':>7} {'x naive':>8} {'default vis ms':>15} "
               f"{'x default':>9} {'oracle':>7} {'random':>7} {'oracle len':>10} "
               f"{'collect/s w1':>12} {'w2':>6}  floor")
     print(header)
     ok = True
+    results: dict[str, object] = {"naive_render_ms": base, "naive_default_visuals_ms": base_default,
+                                  "floor_ms": FLOOR * base}
     for name in ENVS:
         ms = step_ms(name)
         ms_default = step_ms(name, default_visuals=True)
         oracle, random, length = success_rates(name, args.episodes)
         c1 = collect_rate(name, args.collect, 1)
         c2 = collect_rate(name, args.collect, 2)
-        floored = name != "mug"
         passed = ms <= FLOOR * base
-        ok &= passed or not floored
-        verdict = ("pass" if passed else "FAIL") if floored else "(not floored: drop test)"
+        ok &= passed
+        verdict = "pass" if passed else "FAIL"
         print(f"{name:6} {ms:8.2f} {1e3 / ms:7.0f} {ms / base:8.2f} {ms_default:15.2f} "
               f"{ms_default / ms:9.2f} {oracle:7.2f} {random:7.2f} {length:10.1f} "
               f"{c1:12.0f} {c2:6.0f}  {verdict}", flush=True)
+        results[name] = {"step_ms": ms, "obs_per_s": 1e3 / ms, "x_naive": ms / base,
+                         "default_visuals_step_ms": ms_default, "oracle_success": oracle,
+                         "random_success": random, "oracle_episode_len": length,
+                         "collect_obs_per_s_1_worker": c1, "collect_obs_per_s_2_workers": c2,
+                         "floor_passed": passed}
     costs = drop_costs()
     print("\nmug virtual drop cost per call: "
           + ", ".join(f"{k} {v:.2f} ms" for k, v in costs.items()))
     print(f"success rates over {args.episodes} episodes each; 'x default' = step time with "
           "MuJoCo's default visuals / step time with ours")
+    report("envs", {**results, "mug_drop_ms": costs, "episodes": args.episodes, "ok": ok})
     return 0 if ok else 1
 
 

@@ -17,6 +17,7 @@ import time
 from collections.abc import Callable
 
 import torch
+from common import report
 
 from nerfrl import nerf
 from nerfrl.models.decoders.nerf import NerfDecoder
@@ -117,9 +118,11 @@ def main(argv: list[str] | None = None) -> int:
     print(f"device: {device}, torch {torch.__version__}, cores usable: {threads[-1]}")
     print(f"{'threads':<8}{'measure':<44}{'value':>18}  {'floor':<15}ok")
     dec_ok, img_ok = False, not cpu
+    results: dict[str, object] = {"device": str(device)}
     for t in threads:
         torch.set_num_threads(t)
         r = measure(device, args.repeats)
+        results[f"threads_{t}"] = {**r, "decoder_share_of_matmul": r["decoder"] / r["matmul"]}
         share = r["decoder"] / r["matmul"]
         dec_ok |= share >= 0.35
         img_ok |= r["image"] <= 7.0
@@ -135,6 +138,7 @@ def main(argv: list[str] | None = None) -> int:
             print(f"{t:<8}{name:<44}{value:>18}  {floor:<15}{'yes' if ok else 'NO'}")
     print(f"floors (best thread count): decoder {'ok' if dec_ok else 'FAILED'}, "
           f"image encoder {'ok' if img_ok else 'FAILED'}")  # fmt: skip
+    report("models", {**results, "decoder_floor_ok": dec_ok, "image_floor_ok": img_ok})
     return 0 if dec_ok and img_ok else 1
 
 

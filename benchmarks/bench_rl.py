@@ -19,6 +19,7 @@ import tempfile
 from pathlib import Path
 
 import torch
+from common import report
 
 from nerfrl.rl.ppo import NerfrlEnvFn, TrainSettings, train
 from nerfrl.rl.wrapper import EncoderFeatures, StateFeatures
@@ -28,9 +29,9 @@ FLOOR = 0.25
 
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--steps", type=int, default=2048)
-    ap.add_argument("--n-steps", type=int, default=512, help="PPO rollout per env (SB3: 2048)")
-    ap.add_argument("--n-envs", type=int, default=2)
+    ap.add_argument("--steps", type=int, default=4096)
+    ap.add_argument("--n-steps", type=int, default=256, help="PPO rollout per env (SB3: 2048)")
+    ap.add_argument("--n-envs", default="2,8", help="comma-separated env counts to measure")
     ap.add_argument("--device", default="cuda" if torch.cuda.is_available() else "cpu")
     args = ap.parse_args()
     from nerfrl.models.encoders.image import ImageEncoder
@@ -42,21 +43,29 @@ def main() -> int:
     kw = (("res", 64), ("single_shape", False), ("views", 4))
     s = TrainSettings(steps=args.steps, eval_every=10**9, eval_episodes=1,
                       checkpoint_every=10**9, n_steps=args.n_steps)
-    rows = []
-    for name, feats in (("keypoints", StateFeatures("keypoints", 27)),
-                        ("image encoder", EncoderFeatures(encoder))):
-        with tempfile.TemporaryDirectory() as tmp:
-            res = train(NerfrlEnvFn("push", kw, feats.keys), feats, s, Path(tmp), args.n_envs,
-                        progress=False)
-        rows.append((name, res.steps, res.train_seconds, res.steps_per_s))
-    ratio = rows[1][3] / rows[0][3]
-    print(f"PPO on push, n_envs={args.n_envs}, n_steps={args.n_steps}, "
-          f"encoder device={args.device}, cores={len(os.sched_getaffinity(0))}")
-    print(f"{'policy input':<15} {'steps':>7} {'seconds':>8} {'steps/s':>9}")
-    for name, steps, sec, sps in rows:
-        print(f"{name:<15} {steps:>7} {sec:>8.1f} {sps:>9.1f}")
-    ok = ratio >= FLOOR
-    print(f"ratio image/keypoints = {ratio:.3f} (floor {FLOOR}): {'PASS' if ok else 'FAIL'}")
+    print(f"PPO on push, n_steps={args.n_steps} per env, encoder device={args.device}, "
+          f"cores={len(os.sched_getaffinity(0))}")
+    print(f"{'n_envs':>6} {'policy input':<15} {'steps':>7} {'seconds':>8} {'steps/s':>9}")
+    results: dict[str, object] = {"device": args.device, "floor": FLOOR}
+    ok = False
+    for n_envs in (int(n) for n in args.n_envs.split(",")):
+        rates = {}
+        for name, feats in (("keypoints", StateFeatures("keypoints", 27)),
+                            ("image encoder", EncoderFeatures(encoder))):
+            with tempfile.TemporaryDirectory() as tmp:
+                res = train(NerfrlEnvFn("push", kw, feats.keys), feats, s, Path(tmp), n_envs,
+                            progress=False)
+            rates[name] = res.steps_per_s
+            print(f"{n_envs:>6} {name:<15} {res.steps:>7} {res.train_seconds:>8.1f} "
+                  f"{res.steps_per_s:>9.1f}", flush=True)
+        ratio = rates["image encoder"] / rates["keypoints"]
+        ok |= ratio >= FLOOR
+        print(f"{n_envs:>6} ratio image/keypoints = {ratio:.3f} (floor {FLOOR})")
+        results[f"n_envs_{n_envs}"] = {"keypoints_steps_per_s": rates["keypoints"],
+                                       "image_steps_per_s": rates["image encoder"],
+                                       "ratio": ratio}
+    print(f"floor (best n_envs): {'PASS' if ok else 'FAIL'}")
+    report("rl", {**results, "ok": ok})
     return 0 if ok else 1
 
 

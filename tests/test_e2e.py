@@ -8,6 +8,8 @@ import tomllib
 from contextlib import redirect_stderr, redirect_stdout
 from pathlib import Path
 
+from PIL import Image
+
 from nerfrl.cli import main
 from nerfrl.experiment import Experiment, expand
 from nerfrl.store import Store
@@ -53,7 +55,10 @@ def test_every_stage_through_the_cli(tmp_path: Path) -> None:
     assert s.find("ppo", policy).manifest["inputs"] == {"encoder": frozen}
     assert s.find("freeze", frozen).manifest["env"] == "push"
     assert list(s.find("compare", compared).path.glob("*.png"))
-    assert list(s.find("eval", evaluated).path.glob("videos/*.gif"))
+    gifs = list(s.find("eval", evaluated).path.glob("videos/*.gif"))
+    assert gifs
+    with Image.open(gifs[0]) as gif:  # 4 views side by side, above the NeRF reconstruction
+        assert gif.size == (4 * 24, 2 * 24)
 
 
 def test_demo_at_an_even_smaller_size_runs_end_to_end_and_then_reuses(tmp_path: Path) -> None:

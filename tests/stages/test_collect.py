@@ -12,6 +12,7 @@ import numpy as np
 import pytest
 import zarr
 
+from nerfrl.envs import offline
 from nerfrl.stages import collect
 from nerfrl.stages.collect import Config
 
@@ -86,7 +87,7 @@ def test_mug_samples_are_collision_free() -> None:
     env = make("mug", res=16, views=1)
     env.reset(seed=0)
     rng = np.random.default_rng(0)
-    for _ in collect._mug_samples(env, rng, 5):
+    for _ in offline.mug_samples(env, rng, 5):
         assert env.penetration(env.mug_geoms) <= 1e-4
 
 

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import os
 from pathlib import Path
 from typing import Any
 
@@ -38,9 +39,22 @@ class FrozenEncoder:
     ) -> np.ndarray:
         """uint8 [N, V', H, W, 3], bool [N, V', m, H, W], float32 [N, V', 3, 4] -> float32 [N, D].
 
-        Only the first `spec["views"]` views are used (extra perturbed views are ignored).
+        Only the first `spec["views"]` views are used (extra perturbed views are ignored). On
+        CPU the forward pass uses every core, whatever the caller's thread setting (PPO keeps
+        its MLPs on one thread).
         """
         v = int(self.spec["views"])
+        before = torch.get_num_threads()
+        if self.device.type == "cpu":
+            torch.set_num_threads(len(os.sched_getaffinity(0)))
+        try:
+            return self._encode(images, masks, cameras, v, chunk)
+        finally:
+            torch.set_num_threads(before)
+
+    def _encode(
+        self, images: np.ndarray, masks: np.ndarray, cameras: np.ndarray, v: int, chunk: int
+    ) -> np.ndarray:
         out = []
         for i in range(0, len(images), chunk):
             img = torch.from_numpy(np.ascontiguousarray(images[i : i + chunk, :v]))

@@ -145,15 +145,14 @@ class MaskPerturbation:
         return remove_patches(masks, self.n_patches, size, self.rng)[0]
 
 
-def views_frame(images: np.ndarray, extra: np.ndarray | None = None) -> np.ndarray:
-    """Views side by side, optionally above a second row (e.g. reconstructions).
+def views_frame(images: np.ndarray, *extra: np.ndarray | None) -> np.ndarray:
+    """Views side by side, above one more row per extra image set (e.g. the masked views the
+    encoder saw, reconstructions); None entries are skipped.
 
-    images: uint8 [V,H,W,3] (extra: uint8 [V,H,W,3]) -> uint8 [H or 2H, V*W, 3].
+    images, each extra: uint8 [V,H,W,3] -> uint8 [H * rows, V*W, 3].
     """
-    row = np.concatenate(list(images), axis=1)
-    if extra is None:
-        return row
-    return np.concatenate([row, np.concatenate(list(extra), axis=1)], axis=0)
+    rows = [np.concatenate(list(x), axis=1) for x in (images, *extra) if x is not None]
+    return np.concatenate(rows, axis=0)
 
 
 def write_gif(frames: Sequence[np.ndarray], path: Path, fps: int = 10) -> Path:

@@ -12,7 +12,6 @@ from __future__ import annotations
 
 import csv
 import json
-import os
 import time
 from collections.abc import Callable, Iterator
 from contextlib import contextmanager
@@ -187,14 +186,16 @@ class EvalCheckpointCallback(BaseCallback):
 
 
 @contextmanager
-def torch_threads(n_envs: int) -> Iterator[None]:
-    """Leave the env workers their cores: torch in this process keeps (cores - n_envs) threads,
-    at least one, while the block runs. On a shared machine oversubscribed OpenMP threads made
-    encoding ~7x slower (measured: 2 threads 144 s vs 1 thread 19 s for the same tiny run)."""
+def one_torch_thread() -> Iterator[None]:
+    """PPO's 64-wide MLPs run on one thread while the block runs: for layers that small one
+    thread beats two OpenMP workers, and the env worker processes keep the cores. The frozen
+    encoder takes all cores for its batched forward pass (FrozenEncoder.encode). Measured on 2
+    cores, push, n_envs=2 (keypoints / image-encoder steps/s): everything on one thread 593 / 67,
+    everything on two 432 / 98, this split 543 / 103."""
     import torch
 
     before = torch.get_num_threads()
-    torch.set_num_threads(max(1, len(os.sched_getaffinity(0)) - n_envs))
+    torch.set_num_threads(1)
     try:
         yield
     finally:
@@ -217,7 +218,7 @@ def train(
     eval_env = EncodingVecEnv(make_vec_env(env_fn, n_envs), featurizer)
     bar = _Progress(s.steps, progress)
     try:
-        with torch_threads(n_envs):
+        with one_torch_thread():
             model = PPO("MlpPolicy", venv, n_steps=s.n_steps, batch_size=s.batch_size,
                         seed=s.seed, device="cpu", verbose=0)
             venv.seed(TRAIN_SEED_STRIDE * s.seed)
@@ -244,7 +245,7 @@ def random_curve(
     steps = sorted({*range(0, s.steps, s.eval_every), s.steps})
     curve = []
     try:
-        with torch_threads(n_envs):
+        with one_torch_thread():
             for k, step in enumerate(steps):
                 act: Act = random_actor(eval_env, s.seed * TRAIN_SEED_STRIDE + k)
                 eps = run_episodes(eval_env, act, EVAL_SEED_BASE, s.eval_episodes)

@@ -73,6 +73,7 @@ class EncoderFeatures:
     mask_transform: MaskTransform | None = None
     keys: tuple[str, ...] = field(default=("images", "masks", "cameras"))
     last_masks: np.ndarray | None = field(default=None, init=False, repr=False)
+    last_latents: np.ndarray | None = field(default=None, init=False, repr=False)
 
     @property
     def dim(self) -> int:
@@ -84,6 +85,7 @@ class EncoderFeatures:
             masks = self.mask_transform(masks)
         self.last_masks = masks  # what the encoder saw, for videos
         z = np.asarray(self.encoder.encode(obs["images"], masks, obs["cameras"]), np.float32)
+        self.last_latents = z  # before standardisation, for reconstructions in videos
         if self.mean is not None and self.std is not None:
             z = (z - self.mean) / np.maximum(self.std, 1e-6)
         return z.astype(np.float32, copy=False)

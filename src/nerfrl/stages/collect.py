@@ -14,9 +14,10 @@ import multiprocessing
 import time
 from dataclasses import asdict, dataclass
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
-import numpy as np
+if TYPE_CHECKING:
+    import numpy as np
 
 VERSION = 1
 INPUTS: dict[str, str] = {}
@@ -24,7 +25,6 @@ SUMMARY = ("env", "n", "views", "res", "seed")
 ENV_NAMES = ("mug", "push", "door")  # == nerfrl.envs.ENVS keys (not imported: no mujoco here)
 SHARD = 64  # samples per shard: fixes the data layout independently of `workers`
 CHUNK = 16  # samples per zarr chunk (divides SHARD, so shards write whole chunks)
-MAX_EPISODE = 200  # offline trajectories are cut after this many steps
 
 
 @dataclass(frozen=True)
@@ -63,75 +63,12 @@ def _make_env(cfg: Config):
                 perturbed_views=cfg.perturbed_views).unwrapped
 
 
-def _unit(v: np.ndarray) -> np.ndarray:
-    return v / max(float(np.linalg.norm(v)), 1e-9)
-
-
-def _mug_samples(env, rng: np.random.Generator, count: int):
-    """Independent configurations: new shapes, mug uniformly in its box, no mug-hook contact."""
-    for i in range(count):
-        env.build(env.sample_shape())
-        lo, hi = env.bounds()
-        while not env.place(rng.uniform(lo, hi)):
-            pass
-        env._hangs = env.hangs()
-        yield i, 0
-
-
-def _push_samples(env, rng: np.random.Generator, count: int):
-    """Pusher moves in random directions biased towards the box; new box once it falls off."""
-    done, episode = 0, -1
-    while done < count:
-        env.reset(seed=int(rng.integers(2**31)))
-        episode += 1
-        direction = None
-        for step in range(MAX_EPISODE):
-            if done == count:
-                return
-            yield episode, step
-            done += 1
-            pusher = env.data.mocap_pos[0, :2].copy()
-            towards = _unit(env.box_pos[:2] - pusher)
-            if direction is None:
-                direction = _unit(towards + rng.normal(size=2))
-            nxt = pusher + direction * env.step_size
-            if np.any(nxt < env.pusher_lo[:2]) or np.any(nxt > env.pusher_hi[:2]):
-                direction = _unit(towards + rng.normal(size=2))
-            env._apply_action(direction * env.step_size)
-            if env._failed():
-                break
-
-
-def _door_samples(env, rng: np.random.Generator, count: int):
-    """Random handle, opening and end-effector height; the end-effector moves in a random
-    horizontal direction until it is stuck or leaves its box, then a new configuration."""
-    from nerfrl.envs.door import MAX_OPENING
-
-    done, episode = 0, -1
-    while done < count:
-        env.build(env.sample_shape())
-        env.set_config(rng.uniform(0.0, 0.8 * MAX_OPENING), env.free_pusher_position(rng))
-        episode += 1
-        angle = rng.uniform(0, 2 * np.pi)
-        direction = np.array([np.cos(angle), np.sin(angle), 0.0])
-        for step in range(MAX_EPISODE):
-            if done == count:
-                return
-            yield episode, step
-            done += 1
-            nxt = env.data.mocap_pos[0] + direction * env.step_size
-            if np.any(nxt < env.pusher_lo) or np.any(nxt > env.pusher_hi):
-                break
-            env._apply_action(direction * env.step_size)
-            if env.blocked:
-                break
-
-
-SAMPLERS = {"mug": _mug_samples, "push": _push_samples, "door": _door_samples}
-
-
 def _shard(job: tuple[dict[str, Any], int, int]) -> dict[str, np.ndarray]:
     """Collect `count` samples of shard `index` (runs in a worker process)."""
+    import numpy as np
+
+    from nerfrl.envs.offline import SAMPLERS
+
     cfg_dict, index, count = job
     cfg = Config(**cfg_dict)
     env = _make_env(cfg)

@@ -13,9 +13,10 @@ import json
 import re
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
-import numpy as np
+if TYPE_CHECKING:
+    import numpy as np
 
 VERSION = 1
 INPUTS: dict[str, str] = {"runs": "ppo"}
@@ -49,6 +50,8 @@ class Run:
 
 def load_runs(inputs: dict[str, Path]) -> list[Run]:
     """Runs in the order of their slot index ("runs.0", "runs.1", ...; a lone "runs" too)."""
+    import numpy as np
+
     def index(key: str) -> int:
         m = re.fullmatch(r"runs(?:\.(\d+))?", key)
         if m is None:
@@ -74,6 +77,8 @@ def align(runs: list[Run]) -> tuple[np.ndarray, np.ndarray]:
 
     -> (steps [points], success [runs, points]).
     """
+    import numpy as np
+
     lo = max(r.steps[0] for r in runs)
     hi = min(r.steps[-1] for r in runs)
     grid = np.unique(np.concatenate([r.steps for r in runs]))
@@ -90,6 +95,8 @@ def method_order(methods: set[str]) -> list[str]:
 
 def run(cfg: Config, inputs: dict[str, Path], out_dir: Path) -> dict[str, float | int | str]:
     """Group runs by (env, method), draw mean curves with bands and write the tables."""
+    import numpy as np
+
     from nerfrl.plots import MethodCurve, plot_methods
     from nerfrl.rl.stats import auc, iqm, mean_band, stratified_bootstrap_ci
 

@@ -4,13 +4,15 @@ The policy is never retrained; mask perturbations (paper appendix, "Mask Perturb
 the masks fed to the frozen encoder, never the images. Test episodes use env seeds
 2*10**6 + 10**4 seed + i, disjoint from the training-time evaluation seeds that chose the best
 checkpoint. Artifact: eval.json, episodes.csv and videos/episode_*.gif (views side by side; under
-mask perturbation a second row shows the views cut to the perturbed masks the encoder received).
+mask perturbation a row shows the views cut to the perturbed masks the encoder received; for
+NeRF encoders a last row shows the decoder's reconstruction from the current latent).
 """
 
 from __future__ import annotations
 
 import csv
 import json
+from collections.abc import Callable
 from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Any
@@ -74,7 +76,42 @@ def encoder_dir_of(ppo_dir: Path, inputs: dict[str, Path]) -> Path | None:
     return Path(json.loads(ref.read_text())["path"]) if ref.is_file() else None
 
 
-def rollouts(cfg: Config, venv: Any, ppo_dir: Path, random_policy: bool
+def reconstructor(encoder_dir: Path | None) -> Callable[[Any, Any], Any] | None:
+    """For a NeRF-decoder encoder: (flat latent [D], cameras [V,3,4]) -> uint8 [V,H,W,3] images
+    rendered by the pretrain artifact's decoder at the frozen checkpoint; else None.
+
+    The pretrain artifact is the freeze artifact's input in the same store (a frozen encoder
+    outside a store, as in unit tests, gets no reconstruction row)."""
+    if encoder_dir is None:
+        return None
+    import numpy as np
+    import torch
+
+    from nerfrl.models.decoders import DECODERS
+    from nerfrl.models.train import load_checkpoint
+
+    meta = json.loads((encoder_dir / "encoder.json").read_text())
+    if DECODERS[meta["decoder"]].kind != "nerf":
+        return None
+    manifest = encoder_dir / "manifest.json"
+    if not manifest.is_file():
+        return None
+    pretrain_id = json.loads(manifest.read_text())["inputs"]["pretrain"]
+    pre = encoder_dir.parent.parent / "pretrain" / pretrain_id
+    model, _, _ = load_checkpoint(pre, str(meta["checkpoint"]))
+    m_lat, k = model.encoder.m_lat, model.encoder.k
+
+    @torch.no_grad()
+    def render(z: np.ndarray, cameras: np.ndarray) -> np.ndarray:
+        zz = torch.from_numpy(z).reshape(1, m_lat, k)
+        img = model.decoder.reconstruct(zz, torch.from_numpy(cameras)[None])[0]
+        return (img.clamp(0, 1).numpy() * 255).round().astype(np.uint8)
+
+    return render
+
+
+def rollouts(cfg: Config, venv: Any, ppo_dir: Path, random_policy: bool,
+             recon: Callable[[Any, Any], Any] | None = None,
              ) -> tuple[int, list[Any], dict[int, list[Any]]]:
     """(checkpoint step, test episodes, GIF frames of the first cfg.video episodes)."""
     import numpy as np
@@ -96,15 +133,21 @@ def rollouts(cfg: Config, venv: Any, ppo_dir: Path, random_policy: bool
     frames: dict[int, list[np.ndarray]] = {i: [] for i in range(cfg.video)}
 
     def record(start: int, active: np.ndarray) -> None:
-        """Views; under mask perturbation also the views cut to the masks the encoder got."""
+        """Views; under mask perturbation also the views cut to the masks the encoder got; for
+        NeRF encoders the reconstruction from the latent the policy acted on."""
         masks = getattr(venv.featurizer, "last_masks", None)
+        latents = getattr(venv.featurizer, "last_latents", None)
         for i in active:
             if start + i < cfg.video:
                 img = venv.last_raw["images"][i]
-                seen = None
+                v = len(img) if masks is None else masks.shape[1]
+                img = img[:v]
+                seen = rendered = None
                 if cfg.mask_perturb != "none" and masks is not None:
                     seen = img * masks[i].any(axis=1)[..., None].astype(np.uint8)
-                frames[start + i].append(views_frame(img, seen))
+                if recon is not None and latents is not None:
+                    rendered = recon(latents[i], venv.last_raw["cameras"][i][:v])
+                frames[start + i].append(views_frame(img, seen, rendered))
 
     first = TEST_SEED_BASE + 10_000 * cfg.seed
     eps = run_episodes(venv, act, first, cfg.episodes, record if cfg.video else None)
@@ -114,7 +157,7 @@ def rollouts(cfg: Config, venv: Any, ppo_dir: Path, random_policy: bool
 def run(cfg: Config, inputs: dict[str, Path], out_dir: Path) -> dict[str, float | int | str]:
     """Roll the policy out on the test seeds and summarise success with a 95% Wilson interval."""
     from nerfrl.rl.evaluate import PERTURBATIONS, MaskPerturbation, Summary, write_gif
-    from nerfrl.rl.ppo import NerfrlEnvFn, make_vec_env, torch_threads
+    from nerfrl.rl.ppo import NerfrlEnvFn, make_vec_env, one_torch_thread
     from nerfrl.rl.wrapper import EncodingVecEnv
     from nerfrl.stages.ppo import Config as PPOConfig
     from nerfrl.stages.ppo import build_featurizer, env_kwargs, resolve_device
@@ -135,8 +178,9 @@ def run(cfg: Config, inputs: dict[str, Path], out_dir: Path) -> dict[str, float 
     env_fn = NerfrlEnvFn(pcfg.env, tuple(sorted(env_kwargs(pcfg).items())), keys)
     venv = EncodingVecEnv(make_vec_env(env_fn, cfg.n_envs), featurizer, keep)
     try:
-        with torch_threads(cfg.n_envs):
-            step, eps, frames = rollouts(cfg, venv, ppo_dir, pcfg.state == "random")
+        with one_torch_thread():
+            recon = reconstructor(encoder_dir) if cfg.video else None
+            step, eps, frames = rollouts(cfg, venv, ppo_dir, pcfg.state == "random", recon)
     finally:
         venv.close()
     if cfg.video:

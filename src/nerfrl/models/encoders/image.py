@@ -86,7 +86,7 @@ class ImageEncoder(nn.Module):
         x = (images[:, :, None] * m[..., None]).reshape(b * v * mm, h, w, 3).permute(0, 3, 1, 2)
         if (h, w) != (self.enc_res, self.enc_res):
             x = F.interpolate(x, size=(self.enc_res, self.enc_res), mode="area")
-        feats = self.cnn((x - 0.5).contiguous(memory_format=torch.channels_last))
+        feats = self.cnn((x - 0.5).contiguous())
         feats = feats.reshape(b, v, mm, -1)
         cams = normalise_cameras(cameras, self.res)[:, :, None].expand(b, v, mm, 12)
         per_view = self.g(torch.cat([feats, cams], -1))
