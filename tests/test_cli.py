@@ -188,3 +188,13 @@ def test_debug_shows_the_traceback(store: Store) -> None:
 def test_unknown_stage_name() -> None:
     with pytest.raises(stages.ConfigError, match="unknown stage 'nope'; valid: collect"):
         stages.load("nope")
+
+
+def test_a_real_stage_prints_only_its_id_on_stdout(tmp_path: Path) -> None:
+    """Progress and chatter go to stderr, so `id=$(nerfrl collect ...)` captures just the id
+    (a progress bar on stdout once killed a long run when its reader went away)."""
+    cmd = [sys.executable, "-m", "nerfrl", "--store", str(tmp_path), "collect", "push",
+           "--n", "4", "--res", "16", "--workers", "1"]
+    out = subprocess.run(cmd, capture_output=True, text=True, check=True)
+    (artifact,) = Store(tmp_path).artifacts("collect")
+    assert out.stdout == artifact.id + "\n"

@@ -135,9 +135,9 @@ def train(cfg: Any, ds: Dataset, out_dir: Path, progress: bool = True) -> dict[s
     log: list[tuple[int, int, float]] = []
     evals: dict[int, dict[str, float]] = {}
     step = 0
-    from rich.progress import Progress
+    from nerfrl.progress import progress_bar
 
-    with Progress(disable=not progress, transient=True) as bar:
+    with progress_bar(disable=not progress, transient=True) as bar:
         per_epoch = -(-len(train_idx) // cfg.batch)
         task = bar.add_task(f"pretrain {cfg.encoder}+{cfg.decoder}", total=cfg.epochs * per_epoch)
         for epoch in range(1, cfg.epochs + 1):

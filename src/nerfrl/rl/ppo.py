@@ -115,9 +115,9 @@ class _Progress:
     def __init__(self, total: int, show: bool) -> None:
         self.show = show
         if show:
-            from rich.progress import Progress
+            from nerfrl.progress import progress_bar
 
-            self.bar = Progress(transient=True)
+            self.bar = progress_bar(transient=True)
             self.task = self.bar.add_task("ppo", total=total)
             self.bar.start()
 

@@ -100,10 +100,10 @@ def _jobs(cfg: Config) -> list[tuple[dict[str, Any], int, int]]:
 def run(cfg: Config, inputs: dict[str, Path], out_dir: Path) -> dict[str, float | int | str]:
     """Write out_dir/data.zarr (contract schema); returns throughput and content metrics."""
     import zarr
-    from rich.progress import Progress
 
     from nerfrl.envs import ENVS
     from nerfrl.envs.scene import CONVENTION
+    from nerfrl.progress import progress_bar
 
     cls = ENVS[cfg.env]
     group = zarr.open_group(str(Path(out_dir) / "data.zarr"), mode="w", zarr_format=3)
@@ -111,7 +111,7 @@ def run(cfg: Config, inputs: dict[str, Path], out_dir: Path) -> dict[str, float 
     jobs = _jobs(cfg)
     t0 = time.perf_counter()
     offset, episodes, successes = 0, 0, 0
-    with Progress(transient=True) as progress:
+    with progress_bar(transient=True) as progress:
         task = progress.add_task(f"collect {cfg.env}", total=cfg.n)
         if cfg.workers == 1 or len(jobs) == 1:
             results = map(_shard, jobs)
