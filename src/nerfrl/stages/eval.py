@@ -156,11 +156,12 @@ def rollouts(cfg: Config, venv: Any, ppo_dir: Path, random_policy: bool,
 
 def run(cfg: Config, inputs: dict[str, Path], out_dir: Path) -> dict[str, float | int | str]:
     """Roll the policy out on the test seeds and summarise success with a 95% Wilson interval."""
+    from nerfrl.models.train import resolve_device
     from nerfrl.rl.evaluate import PERTURBATIONS, MaskPerturbation, Summary, write_gif
     from nerfrl.rl.ppo import NerfrlEnvFn, make_vec_env, one_torch_thread
     from nerfrl.rl.wrapper import EncodingVecEnv
     from nerfrl.stages.ppo import Config as PPOConfig
-    from nerfrl.stages.ppo import build_featurizer, env_kwargs, resolve_device
+    from nerfrl.stages.ppo import build_featurizer, env_kwargs
 
     if cfg.mask_perturb not in PERTURBATIONS:
         raise ValueError(f"mask_perturb must be one of {sorted(PERTURBATIONS)}")
@@ -172,7 +173,7 @@ def run(cfg: Config, inputs: dict[str, Path], out_dir: Path) -> dict[str, float 
     if n_patches and encoder_dir is None:
         raise ValueError("mask perturbations need an encoder policy (state policies see no masks)")
     perturb = MaskPerturbation(n_patches, cfg.patch_frac, cfg.seed) if n_patches else None
-    featurizer = build_featurizer(pcfg, encoder_dir, resolve_device(cfg.device), perturb)
+    featurizer = build_featurizer(pcfg, encoder_dir, str(resolve_device(cfg.device)), perturb)
     keep = ("images",) if cfg.video else ()
     keys = tuple(dict.fromkeys(featurizer.keys + keep))
     env_fn = NerfrlEnvFn(pcfg.env, tuple(sorted(env_kwargs(pcfg).items())), keys)

@@ -65,14 +65,6 @@ PRESETS: dict[str, dict[str, Any]] = {
 }
 
 
-def resolve_device(device: str) -> str:
-    import torch
-
-    if device == "auto":
-        return "cuda" if torch.cuda.is_available() else "cpu"
-    return device
-
-
 def _res(x: Any) -> tuple[int, int]:
     return (int(x), int(x)) if isinstance(x, int | float) else (int(x[0]), int(x[1]))
 
@@ -147,6 +139,7 @@ def read_meta(encoder_dir: Path) -> dict[str, Any]:
 
 def run(cfg: Config, inputs: dict[str, Path], out_dir: Path) -> dict[str, float | int | str]:
     """Train (or, for state="random", only evaluate) and write the learning curve."""
+    from nerfrl.models.train import resolve_device
     from nerfrl.plots import plot_run
     from nerfrl.rl.ppo import NerfrlEnvFn, TrainSettings, random_curve, train, write_curve
 
@@ -154,7 +147,7 @@ def run(cfg: Config, inputs: dict[str, Path], out_dir: Path) -> dict[str, float 
     meta = None if encoder_dir is None else read_meta(encoder_dir)
     spec = None if meta is None else meta["spec"]
     check_config(cfg, spec)
-    featurizer = build_featurizer(cfg, encoder_dir, resolve_device(cfg.device))
+    featurizer = build_featurizer(cfg, encoder_dir, str(resolve_device(cfg.device)))
     env_fn = NerfrlEnvFn(cfg.env, tuple(sorted(env_kwargs(cfg).items())), featurizer.keys)
     s = TrainSettings(cfg.steps, cfg.seed, cfg.eval_every, cfg.eval_episodes,
                       cfg.checkpoint_every, cfg.n_steps, cfg.batch_size)
