@@ -158,6 +158,9 @@ def pretrain(
     rays: Annotated[int | None, typer.Option(help="Rays per scene per step.")] = None,
     samples: Annotated[int | None, typer.Option(help="Samples per ray.")] = None,
     latent: Annotated[int | None, typer.Option(help="Latent size per object.")] = None,
+    norm: Annotated[
+        str | None, typer.Option(help="Image encoder ResNet normalisation: batch or group.")
+    ] = None,
     seed: SeedOpt = None,
     preset: PresetOpt = "tiny",
     device: DeviceOpt = "auto",
@@ -175,6 +178,7 @@ def pretrain(
         rays=rays,
         samples=samples,
         latent=latent,
+        norm=norm,
         seed=seed,
         device=device,
     )

@@ -7,7 +7,7 @@ from nerfrl.models import build_model
 from nerfrl.models.data import Dataset, to_batch
 from nerfrl.models.encoders import FieldEncoder, ImageEncoder
 from nerfrl.models.encoders.image import normalise_cameras
-from nerfrl.models.encoders.resnet import ResNet18
+from nerfrl.models.encoders.resnet import Conv, ResNet18, fuse_batchnorm
 from tests.models.conftest import tiny
 
 
@@ -16,6 +16,43 @@ def test_resnet18_standard_parameter_count() -> None:
     assert sum(p.numel() for p in ResNet18(classes=1000).parameters()) == 11_689_512
     assert sum(p.numel() for p in ResNet18(norm="group").parameters()) == 11_176_512
     assert ResNet18()(torch.rand(2, 3, 32, 32)).shape == (2, 512)
+
+
+@pytest.mark.parametrize(("c_in", "size", "stride"), [(8, 1, 1), (8, 2, 1), (8, 2, 2), (4, 3, 1)])
+def test_small_input_conv_is_the_same_linear_map(c_in: int, size: int, stride: int) -> None:
+    torch.manual_seed(0)
+    conv = Conv(c_in, 6, 3, stride, 1, bias=False)
+    x = torch.randn(5, c_in, size, size)
+    ref = torch.nn.functional.conv2d(x, conv.weight, None, stride, 1)
+    with torch.no_grad():
+        assert torch.allclose(conv(x), ref, atol=1e-5)
+        assert conv._dense  # the dense path ran (3x3 and smaller inputs)
+        conv.weight.mul_(-2.0)  # a changed weight must not reuse the old matrix
+        assert torch.allclose(conv(x), -2.0 * ref, atol=1e-5)
+    assert torch.allclose(conv(x), -2.0 * ref, atol=1e-5)  # with autograd: plain convolution
+
+
+def test_resnet18_without_autograd_matches_with_autograd() -> None:
+    torch.manual_seed(0)
+    net, x = ResNet18(norm="group").eval(), torch.rand(3, 3, 32, 32)
+    with torch.no_grad():
+        fast = net(x)
+    assert torch.allclose(fast, net(x), atol=1e-5)
+
+
+def test_fused_batchnorm_computes_the_same_function() -> None:
+    torch.manual_seed(0)
+    net, x = ResNet18(), torch.rand(6, 3, 32, 32)
+    with torch.no_grad():
+        for _ in range(3):  # non-trivial running statistics
+            net(torch.rand(8, 3, 32, 32) * 2.0)
+    net.eval()
+    with torch.no_grad():
+        ref = net(x)
+        fuse_batchnorm(net)
+        fused = net(x)
+    assert not any(isinstance(m, torch.nn.BatchNorm2d) for m in net.modules())
+    assert torch.allclose(fused, ref, atol=1e-5) and ref.std() > 0.01
 
 
 def test_camera_normalisation_is_scale_free() -> None:
@@ -37,8 +74,13 @@ def test_encoder_shapes(dataset: Dataset, compositional: bool) -> None:
         assert z.shape == want and torch.isfinite(z).all()
 
 
-def test_image_encoder_latent_depends_only_on_its_own_scene(dataset: Dataset) -> None:
-    enc = ImageEncoder(2, (16, 16), 8, enc_res=16)
+@pytest.mark.parametrize(("norm", "train"), [("batch", False), ("group", True), ("group", False)])
+def test_image_encoder_latent_depends_only_on_its_own_scene(
+    dataset: Dataset, norm: str, train: bool
+) -> None:
+    """What the policy sees (eval mode) never depends on the other scenes of a batch; GroupNorm
+    keeps that in training too."""
+    enc = ImageEncoder(2, (16, 16), 8, enc_res=16, norm=norm).train(train)
     both = to_batch(dataset, [0, 3])
     one = to_batch(dataset, [0])
     z2 = enc(both.images, both.masks, both.cameras)

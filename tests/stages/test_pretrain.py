@@ -54,11 +54,17 @@ def test_unknown_decoder_fails_before_writing(data_dir: Path, tmp_path: Path) ->
     assert list(tmp_path.iterdir()) == []
 
 
+def test_unknown_norm_fails_before_writing(data_dir: Path, tmp_path: Path) -> None:
+    with pytest.raises(ValueError, match="valid: batch, group"):
+        pretrain.run(tiny(norm="layer"), {"data": data_dir}, tmp_path)
+    assert list(tmp_path.iterdir()) == []
+
+
 def test_stage_modules_do_not_import_torch_at_import_time() -> None:
     code = ("import sys, nerfrl.stages.pretrain, nerfrl.stages.freeze, nerfrl.stages.render; "
             "print('torch' in sys.modules)")  # fmt: skip
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
     assert out.stdout.strip() == "False"
-    assert pretrain.INPUTS == {"data": "collect"} and pretrain.VERSION == 1
+    assert pretrain.INPUTS == {"data": "collect"} and pretrain.VERSION == 2
     assert set(pretrain.PRESETS) == {"tiny", "paper"}
     assert all(hasattr(pretrain.Config, k) for k in pretrain.SUMMARY)

@@ -29,11 +29,17 @@ class ModelConfig(Protocol):
     grid: int
     field_cube: float
     enc_res: int
+    norm: str
     curl_view: int
 
 
-def validate(encoder: str, decoder: str) -> None:
+NORMS = ("batch", "group")
+
+
+def validate(encoder: str, decoder: str, norm: str = "batch") -> None:
     """One clear line naming the valid choices for an unknown or senseless combination."""
+    if norm not in NORMS:
+        raise ValueError(f"unknown norm {norm!r}; valid: {', '.join(NORMS)}")
     if decoder not in DECODERS:
         raise ValueError(f"unknown decoder {decoder!r}; valid decoders: {', '.join(DECODERS)}")
     if encoder not in ENCODERS:
@@ -72,7 +78,7 @@ def field_box(spec: DataSpec, cube: float) -> list[list[float]]:
 
 def encoder_kwargs(cfg: ModelConfig, spec: DataSpec) -> dict[str, Any]:
     """JSON constructor arguments of the encoder (stored with checkpoints and frozen encoders)."""
-    validate(cfg.encoder, cfg.decoder)
+    validate(cfg.encoder, cfg.decoder, cfg.norm)
     d = DECODERS[cfg.decoder]
     kw: dict[str, Any] = {
         "objects": len(spec.objects),
@@ -85,7 +91,7 @@ def encoder_kwargs(cfg: ModelConfig, spec: DataSpec) -> dict[str, Any]:
             raise ValueError(f"curl_view {cfg.curl_view} out of range; valid: 0..{spec.views - 1}")
         kw |= {"views": [cfg.curl_view], "use_masks": False}
     if cfg.encoder == "image":
-        kw["enc_res"] = cfg.enc_res
+        kw |= {"enc_res": cfg.enc_res, "norm": cfg.norm}
     else:
         kw |= {"workspace": field_box(spec, cfg.field_cube), "grid": cfg.grid}
     return kw

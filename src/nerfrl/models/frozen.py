@@ -12,6 +12,7 @@ import torch
 from torch import nn
 
 from nerfrl.models import build_encoder
+from nerfrl.models.encoders.resnet import fuse_batchnorm
 
 
 class FrozenEncoder:
@@ -20,6 +21,7 @@ class FrozenEncoder:
     def __init__(self, encoder: nn.Module, spec: dict[str, Any], device: str = "cpu") -> None:
         self.device = torch.device(device)
         self.encoder = encoder.to(self.device).eval().requires_grad_(False)
+        fuse_batchnorm(self.encoder)
         self.spec = spec
         self.dim = int(encoder.m_lat * encoder.k)
 
@@ -28,7 +30,10 @@ class FrozenEncoder:
         """From a `freeze` artifact: encoder.json (name, kwargs, spec) + encoder.pt (weights)."""
         directory = Path(directory)
         meta = json.loads((directory / "encoder.json").read_text())
-        encoder = build_encoder(meta["encoder"], meta["kwargs"])
+        kwargs = meta["kwargs"]
+        if meta["encoder"] == "image":  # version-1 freezes predate `norm` and used GroupNorm
+            kwargs = {"norm": "group", **kwargs}
+        encoder = build_encoder(meta["encoder"], kwargs)
         state = torch.load(directory / "encoder.pt", map_location="cpu", weights_only=True)
         encoder.load_state_dict(state)
         return cls(encoder, meta["spec"], device)

@@ -204,7 +204,9 @@ def load_checkpoint(pretrain_dir: Path, which: str = "best") -> tuple[AutoEncode
         raise ValueError(f"checkpoint {which!r} not found; valid: best, last, {index['epochs']}")
     spec = DataSpec(**{**info["spec"], "objects": tuple(info["spec"]["objects"]),
                        "res": tuple(info["spec"]["res"])})  # fmt: skip
-    cfg = SimpleNamespace(**json.loads((pretrain_dir / "config.json").read_text()))
+    # Version-1 pretrain artifacts predate the `norm` option; their ResNets used GroupNorm.
+    saved = json.loads((pretrain_dir / "config.json").read_text())
+    cfg = SimpleNamespace(**{"norm": "group", **saved})
     model = build_model(cfg, spec)  # type: ignore[arg-type]
     state = torch.load(pretrain_dir / "checkpoints" / f"epoch_{epoch:04d}.pt", map_location="cpu")
     model.load_state_dict(state["model"])

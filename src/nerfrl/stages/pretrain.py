@@ -9,7 +9,7 @@ import json
 from dataclasses import dataclass
 from pathlib import Path
 
-VERSION = 1
+VERSION = 2  # 2: image encoder ResNet-18 with BatchNorm by default (was GroupNorm)
 INPUTS: dict[str, str] = {"data": "collect"}
 SUMMARY: tuple[str, ...] = ("encoder", "decoder", "epochs", "rays", "samples")
 
@@ -36,6 +36,7 @@ class Config:
     grid: int = 40  # field encoder grid points per axis
     field_cube: float = 0.5  # side (m) of the grid's cube at the workspace centre; 0: workspace
     enc_res: int = 32  # ResNet-18 input resolution of the image encoder
+    norm: str = "batch"  # ResNet-18 normalisation of the image encoder: batch | group
     curl_view: int = 0  # the single view CURL encodes
     checkpoints: tuple[int, ...] = (10, 30, 100)  # kept epochs (those <= epochs) and the last
     val_fraction: float = 0.1  # episodes held out for validation
@@ -61,7 +62,7 @@ def run(cfg: Config, inputs: dict[str, Path], out_dir: Path) -> dict:
     from nerfrl.models.data import load
     from nerfrl.models.train import train
 
-    validate(cfg.encoder, cfg.decoder)
+    validate(cfg.encoder, cfg.decoder, cfg.norm)
     data_dir = Path(inputs["data"]).resolve()
     (out_dir / "data_ref.json").write_text(json.dumps({"data": str(data_dir)}))
     metrics = train(cfg, load(data_dir), out_dir)

@@ -47,8 +47,10 @@ def mlp(sizes: list[int]) -> nn.Sequential:
 class ImageEncoder(nn.Module):
     """z_j = h_MLP(mean_i g_MLP(E_CNN(I^i o M^i_j), K^i)) for every object j (global: union mask).
 
-    All objects x views x scenes go through one ResNet-18 call at `enc_res` pixels. GroupNorm by
-    default (see resnet.norm_layer): with BatchNorm, z of one scene would depend on the batch.
+    All objects x views x scenes go through one ResNet-18 call at `enc_res` pixels. BatchNorm by
+    default, as the standard ResNet: with GroupNorm the NeRF loss drove the last stages' features
+    to a constant across scenes (latent std ~1e-6 after one epoch on mug and door) and a linear
+    probe of keypoints fell from 0.87 R^2 (random BatchNorm weights) to ~0.5.
     """
 
     def __init__(
@@ -61,7 +63,7 @@ class ImageEncoder(nn.Module):
         views: tuple[int, ...] | list[int] | None = None,
         use_masks: bool = True,
         hidden: int = 256,
-        norm: str = "group",
+        norm: str = "batch",
     ) -> None:
         super().__init__()
         self.res = (int(res[0]), int(res[1]))
