@@ -78,7 +78,7 @@ def real_frozen_dir(root: Path) -> Path:
 
     from nerfrl.models import build_encoder
 
-    kwargs = {"objects": 2, "res": [32, 32], "latent": 16, "hidden": 32}
+    kwargs = {"objects": 2, "res": [32, 32], "latent": 16, "hidden": 32, "norm": "batch"}
     torch.manual_seed(0)
     d = root / "frozen_real"
     d.mkdir()
@@ -105,3 +105,20 @@ def test_real_frozen_encoder_on_push(tmp_path: Path) -> None:
     e = ev.run(ev.Config(episodes=1, mask_perturb="low", n_envs=1, device="cpu"),
                {"policy": out}, ev_out)
     assert e["episodes"] == 1 and e["method"] == "NeRF-RL comp.+image"
+
+
+def test_version_1_freeze_without_norm_loads_with_groupnorm(tmp_path: Path) -> None:
+    """Freezes written before the `norm` option hold GroupNorm weights and no `norm` kwarg."""
+    import torch
+
+    from nerfrl.models import build_encoder
+    from nerfrl.models.frozen import FrozenEncoder
+
+    kwargs = {"objects": 2, "res": [32, 32], "latent": 16, "hidden": 32}
+    torch.save(build_encoder("image", {**kwargs, "norm": "group"}).state_dict(),
+               tmp_path / "encoder.pt")
+    spec = {"env": "push", "objects": ["box", "pusher"], "views": 2, "res": [32, 32]}
+    (tmp_path / "encoder.json").write_text(json.dumps({"encoder": "image", "kwargs": kwargs,
+                                                       "spec": spec}))
+    frozen = FrozenEncoder.load(tmp_path)
+    assert isinstance(frozen.encoder.cnn.bn1, torch.nn.GroupNorm) and frozen.dim == 32
