@@ -31,6 +31,7 @@ def test_freeze_is_bitwise_deterministic(pretrained: Path, tmp_path: Path) -> No
     metrics = freeze.run(freeze.Config(checkpoint="last"), {"pretrain": pretrained}, a)
     freeze.run(freeze.Config(checkpoint="1"), {"pretrain": pretrained}, b)
     assert metrics["dim"] == 128 and metrics["method"] == "NeRF-RL comp.+image"
+    assert isinstance(metrics["probe_r2"], float)  # the synthetic set has keypoints
     assert (a / "latent_stats.npz").read_bytes() == (b / "latent_stats.npz").read_bytes()
     meta = json.loads((a / "encoder.json").read_text())
     assert meta["spec"]["views"] == 2 and meta["spec"]["res"] == [16, 16]
