@@ -3,6 +3,9 @@
 # assumed"): per environment, PPO on expert keypoints, PPO on a frozen NeRF-RL comp.+image
 # encoder, and the random-policy line, at budgets that fit this session. Each stage is reused
 # when the store already has it, so rerunning this script only computes what is missing.
+# Push's reward depends on the box colour, which keypoints do not carry: as in the paper, its
+# keypoint baseline (and a random line beside it) runs on the single-shape variant, drawn in
+# its own figure (curves_push-single.png).
 #   [NERF_STEPS=.. KP_STEPS=.. EPOCHS=..] experiments/cpu-curves.sh [ENV...]   (default: push door mug)
 set -euo pipefail
 NERFRL=${NERFRL:-.venv/bin/nerfrl}
@@ -15,10 +18,15 @@ for env in "${@:-push door mug}"; do
           --rays 256 --samples 24)
     enc=$($NERFRL freeze --from "$pre")
     nerf=$($NERFRL ppo --encoder "$enc" --preset paper --steps "$NERF_STEPS" --eval-every $((NERF_STEPS / 8)))
-    kp=$($NERFRL ppo --env "$e" --state keypoints --preset paper --steps "$KP_STEPS" \
-         --eval-every $((KP_STEPS / 8)))
-    rnd=$($NERFRL ppo --env "$e" --state random --preset paper --steps "$KP_STEPS" \
-          --eval-every $((KP_STEPS / 8)))
-    $NERFRL compare "$nerf" "$kp" "$rnd" --out "docs/results/$e"
+    state=(--preset paper --steps "$KP_STEPS" --eval-every $((KP_STEPS / 8)))
+    rnd=$($NERFRL ppo --env "$e" --state random "${state[@]}")
+    runs=("$nerf" "$rnd")
+    if [ "$e" = push ]; then
+      runs+=("$($NERFRL ppo --env "$e" --state keypoints --single-shape "${state[@]}")")
+      runs+=("$($NERFRL ppo --env "$e" --state random --single-shape "${state[@]}")")
+    else
+      runs+=("$($NERFRL ppo --env "$e" --state keypoints "${state[@]}")")
+    fi
+    $NERFRL compare "${runs[@]}" --out "docs/results/$e"
   done
 done

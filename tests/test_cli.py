@@ -120,6 +120,7 @@ def test_gc_removes_leftovers_of_dead_builders(store: Store) -> None:
         (["ls", "--stage", "nope"], "unknown stage 'nope'; valid: collect, pretrain"),
         (["rm", "12345"], "malformed artifact id"),
         (["freeze", "--from", "abcdef12"], "no artifact 'abcdef12'"),
+        (["ppo", "--single-shape"], "--single-shape is for --state runs"),
     ],
 )
 def test_user_errors_are_one_line_exit_2_and_change_nothing(

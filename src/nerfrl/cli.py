@@ -240,11 +240,16 @@ def ppo(
     n_envs: Annotated[int | None, typer.Option(help="Parallel environments.")] = None,
     eval_every: Annotated[int | None, typer.Option(help="Steps between evaluations.")] = None,
     eval_episodes: Annotated[int | None, typer.Option(help="Rollouts per evaluation.")] = None,
+    single_shape: Annotated[
+        bool, typer.Option(help="State runs: the single-shape env (encoder runs: from its data).")
+    ] = False,
     preset: PresetOpt = "tiny",
     device: DeviceOpt = "auto",
     as_json: JsonOpt = False,
 ) -> None:
     """Train PPO on frozen latents (or on expert keypoints / pose state)."""
+    if single_shape and state_kind is None:
+        raise ConfigError("--single-shape is for --state runs; an encoder run uses its data's")
     stage = stages.load("ppo")
     store = _store()
     inputs: dict[str, Artifact] = {}
@@ -258,6 +263,8 @@ def ppo(
         env = spec.get("env", env)
     elif encoder is not None:
         raise ConfigError("give either --encoder or --state, not both")
+    if single_shape:
+        spec["single_shape"] = True
     cfg = stage.make_config(
         preset,
         env=env,

@@ -54,6 +54,21 @@ def test_compare_draws_mean_and_band(tmp_path: Path) -> None:
     assert "| push | Keypoints | 2 | 0.500" in (out / "summary.md").read_text()
 
 
+def test_single_shape_runs_get_their_own_figure(tmp_path: Path) -> None:
+    inputs = _fake_runs(tmp_path)
+    meta = json.loads((inputs["runs.3"] / "ppo.json").read_text())
+    meta["config"] |= {"single_shape": True}
+    (inputs["runs.3"] / "ppo.json").write_text(json.dumps(meta))
+    out = tmp_path / "out"
+    out.mkdir()
+    compare.run(compare.Config(resamples=50), inputs, out)
+    rows = csv.DictReader((out / "summary.csv").open())
+    summary = [(r["env"], r["method"], r["runs"]) for r in rows]
+    assert ("push-single", "Keypoints", "1") in summary and ("push", "Keypoints", "1") in summary
+    assert (out / "curves_push-single.png").exists() and (out / "curves_push.png").exists()
+    assert compare.env_variant({"env": "door", "state": "pose"}) == "door-single"
+
+
 def test_runs_on_different_eval_steps_are_interpolated() -> None:
     a = compare.Run("push", "x", 0, np.array([0.0, 100, 200]), np.array([0.0, 0.5, 1.0]))
     b = compare.Run("push", "x", 1, np.array([0.0, 50, 150]), np.array([0.0, 0.5, 1.0]))

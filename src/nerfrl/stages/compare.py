@@ -18,7 +18,7 @@ from typing import TYPE_CHECKING, Any
 if TYPE_CHECKING:
     import numpy as np
 
-VERSION = 1
+VERSION = 2  # 2: single-shape runs in their own figure (env-single)
 INPUTS: dict[str, str] = {"runs": "ppo"}
 """A variable number of ppo artifacts, passed as inputs "runs.0", "runs.1", ..."""
 SUMMARY = ("confidence",)
@@ -48,6 +48,13 @@ class Run:
     success: np.ndarray
 
 
+def env_variant(config: dict[str, object]) -> str:
+    """The figure a run belongs in: `push`, or `push-single` for the single-shape variant (the
+    paper plots those apart; e.g. keypoints exist for push only there, its reward needs colour)."""
+    single = bool(config.get("single_shape")) or config.get("state") == "pose"
+    return f"{config['env']}-single" if single else str(config["env"])
+
+
 def load_runs(inputs: dict[str, Path]) -> list[Run]:
     """Runs in the order of their slot index ("runs.0", "runs.1", ...; a lone "runs" too)."""
     import numpy as np
@@ -63,7 +70,7 @@ def load_runs(inputs: dict[str, Path]) -> list[Run]:
         d = Path(inputs[key])
         meta = json.loads((d / "ppo.json").read_text())
         curve = json.loads((d / "curve.json").read_text())
-        runs.append(Run(meta["config"]["env"], meta["method"], int(meta["config"]["seed"]),
+        runs.append(Run(env_variant(meta["config"]), meta["method"], int(meta["config"]["seed"]),
                         np.array([p["step"] for p in curve], dtype=np.float64),
                         np.array([p["success_rate"] for p in curve], dtype=np.float64)))
     if not runs:
