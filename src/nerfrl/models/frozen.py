@@ -16,7 +16,8 @@ from nerfrl.models.encoders.resnet import fuse_batchnorm
 
 
 class FrozenEncoder:
-    """Eval-mode encoder without gradients; `encode` maps raw observations to flat latents."""
+    """Eval-mode encoder without gradients (BatchNorm folded into its convolutions, in place);
+    `encode` maps raw observations to flat latents."""
 
     def __init__(self, encoder: nn.Module, spec: dict[str, Any], device: str = "cpu") -> None:
         self.device = torch.device(device)

@@ -30,7 +30,7 @@ class Conv(nn.Conv2d):
 
     def __init__(self, *args: object, **kwargs: object) -> None:
         super().__init__(*args, **kwargs)  # type: ignore[arg-type]
-        self._dense: dict[tuple[object, ...], tuple[torch.Tensor, torch.Size]] = {}
+        self._dense: dict[tuple[object, ...], tuple[torch.Tensor, torch.Tensor, torch.Size]] = {}
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         h, w = x.shape[-2:]
@@ -118,7 +118,7 @@ class ResNet18(nn.Module):
                 nn.init.kaiming_normal_(m.weight, mode="fan_out", nonlinearity="relu")
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
-        # The 3-channel stem runs channels-last: its conv and max-pool are 2-10x faster so on CPU
+        # The 3-channel stem runs channels-last: its conv and max-pool are 2-10x faster on CPU
         # (the later stages are faster contiguous).
         x = x.contiguous(memory_format=torch.channels_last)
         x = self.maxpool(torch.relu(self.bn1(self.conv1(x)))).contiguous()
