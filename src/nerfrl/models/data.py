@@ -36,6 +36,7 @@ class Dataset:
     perturbed_images: np.ndarray | None = None
     perturbed_masks: np.ndarray | None = None
     perturbed_cameras: np.ndarray | None = None
+    keypoints: np.ndarray | None = None  # float32 [N, K, 3] expert keypoints, when collected
 
 
 @dataclass(frozen=True)
@@ -91,6 +92,7 @@ def load(artifact: Path) -> Dataset:
         masks=np.asarray(g["masks"][:]).astype(bool),
         cameras=np.asarray(g["cameras"][:], dtype=np.float32),
         episode=np.asarray(g["episode"][:], dtype=np.int64),
+        keypoints=np.asarray(g["keypoints"][:], dtype=np.float32) if "keypoints" in g else None,
         **extra,
     )
 

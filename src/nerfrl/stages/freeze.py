@@ -30,10 +30,9 @@ def run(cfg: Config, inputs: dict[str, Path], out_dir: Path) -> dict:
     latents' spread and a linear probe of the keypoints (models.probe) on held-out episodes."""
     import numpy as np
     import torch
-    import zarr
 
     from nerfrl.models import method_name
-    from nerfrl.models.data import data_path, load
+    from nerfrl.models.data import load
     from nerfrl.models.frozen import FrozenEncoder
     from nerfrl.models.probe import ridge_r2
     from nerfrl.models.train import load_checkpoint, resolve_device, set_threads
@@ -69,9 +68,7 @@ def run(cfg: Config, inputs: dict[str, Path], out_dir: Path) -> dict:
     z = frozen.encode(ds.images, ds.masks, ds.cameras)
     std = z.std(0)
     np.savez(out_dir / "latent_stats.npz", mean=z.mean(0), std=np.where(std > 1e-8, std, 1.0))
-    group = zarr.open_group(str(data_path(data_dir)), mode="r")
-    keypoints = np.asarray(group["keypoints"][:]) if "keypoints" in group else None
-    probe = None if keypoints is None else ridge_r2(z, keypoints, ds.episode)
+    probe = None if ds.keypoints is None else ridge_r2(z, ds.keypoints, ds.episode)
     return {"epoch": epoch, "dim": frozen.dim, "samples": len(z), "method": method,
             "latent_std_mean": float(std.mean()),
             "probe_r2": probe}  # fmt: skip
