@@ -107,6 +107,29 @@ def test_seeded_and_picklable(name: str) -> None:
 
 
 @pytest.mark.parametrize("name", NAMES)
+def test_state_only_observation_skips_rendering(name: str, monkeypatch: pytest.MonkeyPatch) -> None:
+    full = make(name, res=16)
+    lean = make(name, res=16, observe=("keypoints", "state"))
+    assert list(lean.observation_space.spaces) == ["keypoints", "state"]
+
+    def no_render(*_: object) -> None:
+        raise AssertionError("a state-only env rendered")
+
+    monkeypatch.setattr(lean.renderer, "render", no_render)
+    a, b = full.reset(seed=5)[0], lean.reset(seed=5)[0]
+    action = np.full(full.action_space.shape, 0.3, np.float32)
+    for _ in range(3):  # same physics with and without rendering
+        assert lean.observation_space.contains(b)
+        for k in b:
+            np.testing.assert_array_equal(a[k], b[k])
+        a, b = full.step(action)[0], lean.step(action)[0]
+    with pytest.raises(ValueError, match="unknown observation keys.*depth"):
+        make(name, res=16, observe=("depth",))
+    full.close()
+    lean.close()
+
+
+@pytest.mark.parametrize("name", NAMES)
 def test_oracle_solves_random_does_not(name: str) -> None:
     env = make(name, res=16, views=1)
     results = {}

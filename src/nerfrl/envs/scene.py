@@ -23,6 +23,7 @@ CONVENTION = (
     "depth > 0 in front of the camera"
 )
 FOVY = 60.0  # degrees, every view
+OBS_KEYS = ("images", "masks", "cameras", "keypoints", "state")
 
 
 def camera_poses(
@@ -152,23 +153,28 @@ class NerfrlEnv(gym.Env, metaclass=abc.ABCMeta):
 
     def __init__(self, *, views: int = 4, res: int | tuple[int, int] = 64,
                  single_shape: bool = False, perturbed_views: bool = False,
-                 render_mode: str | None = None) -> None:
+                 render_mode: str | None = None, observe: tuple[str, ...] = OBS_KEYS) -> None:
         if views < 1:
             raise ValueError(f"views must be >= 1, got {views}")
         if render_mode not in (None, "rgb_array"):
             raise ValueError(f"render_mode must be None or 'rgb_array', got {render_mode!r}")
+        if unknown := sorted(set(observe) - set(OBS_KEYS)):
+            raise ValueError(f"unknown observation keys {unknown}; choose from {list(OBS_KEYS)}")
         self.views, self.single_shape, self.perturbed_views = views, single_shape, perturbed_views
         self.height, self.width = (res, res) if isinstance(res, int) else (int(res[0]), int(res[1]))
         self.render_mode = render_mode
         self.n_cams = views * (2 if perturbed_views else 1)
         v, h, w, m = self.n_cams, self.height, self.width, len(self.objects)
-        self.observation_space = gym.spaces.Dict({
+        spaces = {
             "images": gym.spaces.Box(0, 255, (v, h, w, 3), np.uint8),
             "masks": gym.spaces.Box(0, 1, (v, m, h, w), np.bool_),
             "cameras": gym.spaces.Box(-np.inf, np.inf, (v, 3, 4), np.float32),
             "keypoints": gym.spaces.Box(-np.inf, np.inf, (self.n_keypoints, 3), np.float32),
             "state": gym.spaces.Box(-np.inf, np.inf, (self.state_dim,), np.float32),
-        })
+        }
+        # State-only policies (keypoints, pose) skip rendering: it is most of a step's cost.
+        self.observe = tuple(k for k in OBS_KEYS if k in observe)
+        self.observation_space = gym.spaces.Dict({k: spaces[k] for k in self.observe})
         self.action_space = gym.spaces.Box(-1.0, 1.0, (self.action_dim,), np.float32)
         self.renderer = MultiViewRenderer(h, w, m)
         self.model: mujoco.MjModel | None = None
@@ -244,11 +250,13 @@ class NerfrlEnv(gym.Env, metaclass=abc.ABCMeta):
                 "shape_params": self.shape_params.astype(np.float32)}
 
     def _obs(self) -> dict[str, np.ndarray]:
-        images, masks = self.renderer.render(self.data)
-        return {"images": images, "masks": masks,
-                "cameras": self.cameras.copy(),
-                "keypoints": np.asarray(self._keypoints(), np.float32),
-                "state": np.asarray(self._state(), np.float32)}
+        obs: dict[str, np.ndarray] = {}
+        if "images" in self.observe or "masks" in self.observe:
+            obs["images"], obs["masks"] = self.renderer.render(self.data)
+        obs["cameras"] = self.cameras.copy()
+        obs["keypoints"] = np.asarray(self._keypoints(), np.float32)
+        obs["state"] = np.asarray(self._state(), np.float32)
+        return {k: obs[k] for k in self.observe}
 
     def render(self) -> np.ndarray | None:
         """First view's RGB image (rgb_array mode)."""

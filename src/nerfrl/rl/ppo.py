@@ -2,7 +2,7 @@
 training on fixed seeds, checkpoints and the learning curve.
 
 The chain (what a reader needs to see in one place):
-  env_fn() = Monitor(FilterObservation(env, featurizer.keys))       one per worker process
+  env_fn() = Monitor(make(env, observe=keys))   renders only if keys need images; one per worker
   SubprocVecEnv([env_fn] * n_envs)   (DummyVecEnv for n_envs = 1)
   EncodingVecEnv(venv, featurizer)                                   batched encode, main process
   PPO("MlpPolicy", ...) with stable-baselines3 defaults (the paper changes none)
@@ -36,7 +36,7 @@ TRAIN_SEED_STRIDE = 1000
 
 @dataclass(frozen=True)
 class NerfrlEnvFn:
-    """Picklable maker of one nerfrl environment, sending only the observation keys it needs."""
+    """Picklable maker of one nerfrl environment that observes (renders, sends) only `keys`."""
 
     name: str
     kwargs: tuple[tuple[str, Any], ...]
@@ -45,7 +45,8 @@ class NerfrlEnvFn:
     def __call__(self) -> gym.Env:
         import nerfrl.envs
 
-        return filtered(nerfrl.envs.make(self.name, **dict(self.kwargs)), self.keys)
+        return filtered(nerfrl.envs.make(self.name, observe=self.keys, **dict(self.kwargs)),
+                        self.keys)
 
 
 def filtered(env: gym.Env, keys: tuple[str, ...]) -> gym.Env:
