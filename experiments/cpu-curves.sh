@@ -6,7 +6,8 @@
 # Push's reward depends on the box colour, which keypoints do not carry: as in the paper, its
 # keypoint baseline (and a random line beside it) runs on the single-shape variant, drawn in
 # its own figure (curves_push-single.png).
-#   [NERF_STEPS=.. KP_STEPS=.. EPOCHS=..] experiments/cpu-curves.sh [ENV...]   (default: push door mug)
+#   [NERF_STEPS=.. NERF_SEEDS="0 1" KP_STEPS=.. EPOCHS=..] experiments/cpu-curves.sh [ENV...]
+#   (default: push door mug; NERF_SEEDS are the comp.+image runs' seeds, default 0)
 set -euo pipefail
 NERFRL=${NERFRL:-.venv/bin/nerfrl}
 NERF_STEPS=${NERF_STEPS:-100000}
@@ -17,10 +18,13 @@ for env in "${@:-push door mug}"; do
     pre=$($NERFRL pretrain --data "$data" --encoder image --decoder comp-nerf --epochs "${EPOCHS:-4}" \
           --rays 256 --samples 24)
     enc=$($NERFRL freeze --from "$pre")
-    nerf=$($NERFRL ppo --encoder "$enc" --preset paper --steps "$NERF_STEPS" --eval-every $((NERF_STEPS / 8)))
+    runs=()
+    for seed in ${NERF_SEEDS:-0}; do
+      runs+=("$($NERFRL ppo --encoder "$enc" --preset paper --steps "$NERF_STEPS" \
+                --eval-every $((NERF_STEPS / 8)) --seed "$seed")")
+    done
     state=(--preset paper --steps "$KP_STEPS" --eval-every $((KP_STEPS / 8)))
-    rnd=$($NERFRL ppo --env "$e" --state random "${state[@]}")
-    runs=("$nerf" "$rnd")
+    runs+=("$($NERFRL ppo --env "$e" --state random "${state[@]}")")
     if [ "$e" = push ]; then
       runs+=("$($NERFRL ppo --env "$e" --state keypoints --single-shape "${state[@]}")")
       runs+=("$($NERFRL ppo --env "$e" --state random --single-shape "${state[@]}")")
