@@ -2,7 +2,8 @@
 training on fixed seeds, checkpoints and the learning curve.
 
 The chain (what a reader needs to see in one place):
-  env_fn() = Monitor(make(env, observe=keys))   renders only if keys need images; one per worker
+  env_fn() = Monitor(FilterObservation(make(env, observe=keys), keys))   one per worker process;
+            observe= makes nerfrl envs render only if keys need images
   SubprocVecEnv([env_fn] * n_envs)   (DummyVecEnv for n_envs = 1)
   EncodingVecEnv(venv, featurizer)                                   batched encode, main process
   PPO("MlpPolicy", ...) with stable-baselines3 defaults (the paper changes none)
