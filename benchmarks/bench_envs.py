@@ -2,10 +2,11 @@
 
 Floor: one step of every env (a mug step includes its virtual drop) with a full 4-view 64x64
 observation (RGB + masks, physics included) must cost at most 1.5x a bare 4-view RGB +
-segmentation render of a minimal two-body scene with the naive `mujoco.Renderer`. Exits 1
-when the floor fails.
+segmentation render of a minimal two-body scene with the naive `mujoco.Renderer`; and `collect`
+with two workers must make a 2048-sample dataset at least 1.7x as fast as with one. Exits 1
+when a floor fails.
 
-    MUJOCO_GL=egl python benchmarks/bench_envs.py [--episodes 30] [--collect 128]
+    MUJOCO_GL=egl python benchmarks/bench_envs.py [--episodes 30] [--collect 2048]
 """
 
 from __future__ import annotations
@@ -28,6 +29,7 @@ from nerfrl.envs import ENVS, make  # noqa: E402
 from nerfrl.envs.scene import cameras_xml  # noqa: E402
 
 FLOOR = 1.5
+COLLECT_FLOOR = 1.7  # two collect workers vs one
 VIEWS, RES = 4, 64
 
 
@@ -146,7 +148,8 @@ def collect_rate(name: str, n: int, workers: int) -> float:
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--episodes", type=int, default=30)
-    parser.add_argument("--collect", type=int, default=512, help="samples per collect run")
+    parser.add_argument("--collect", type=int, default=2048,
+                        help="samples per collect run (a dataset, not the workers' start-up)")
     args = parser.parse_args()
 
     base = naive_ms(fast_visuals=True)
@@ -157,7 +160,7 @@ def main() -> int:
           "(every env; a mug step includes its virtual drop)\n")
     header = (f"{'env':6} {'step ms':>8} {'obs/s':>7} {'x naive':>8} {'default vis ms':>15} "
               f"{'x default':>9} {'oracle':>7} {'random':>7} {'oracle len':>10} "
-              f"{'collect/s w1':>12} {'w2':>6}  floor")
+              f"{'collect/s w1':>12} {'w2':>6} {'w2/w1':>6}  floor")
     print(header)
     ok = True
     results: dict[str, object] = {"naive_render_ms": base, "naive_default_visuals_ms": base_default,
@@ -168,16 +171,17 @@ def main() -> int:
         oracle, random, length = success_rates(name, args.episodes)
         c1 = collect_rate(name, args.collect, 1)
         c2 = collect_rate(name, args.collect, 2)
-        passed = ms <= FLOOR * base
+        passed = ms <= FLOOR * base and c2 >= COLLECT_FLOOR * c1
         ok &= passed
         verdict = "pass" if passed else "FAIL"
         print(f"{name:6} {ms:8.2f} {1e3 / ms:7.0f} {ms / base:8.2f} {ms_default:15.2f} "
               f"{ms_default / ms:9.2f} {oracle:7.2f} {random:7.2f} {length:10.1f} "
-              f"{c1:12.0f} {c2:6.0f}  {verdict}", flush=True)
+              f"{c1:12.0f} {c2:6.0f} {c2 / c1:6.2f}  {verdict}", flush=True)
         results[name] = {"step_ms": ms, "obs_per_s": 1e3 / ms, "x_naive": ms / base,
                          "default_visuals_step_ms": ms_default, "oracle_success": oracle,
                          "random_success": random, "oracle_episode_len": length,
                          "collect_obs_per_s_1_worker": c1, "collect_obs_per_s_2_workers": c2,
+                         "collect_speedup_2_workers": c2 / c1,
                          "floor_passed": passed}
     costs = drop_costs()
     print("\nmug virtual drop cost per call: "

@@ -74,7 +74,7 @@ def decoder_rate(device: torch.device, repeats: int) -> tuple[float, int]:
     origins, dirs = nerf.camera_rays(cams[:, 0], pix)
 
     def step() -> None:
-        dec.render_rays(z, origins, dirs, perturb=True).square().mean().backward()
+        dec.render_rays(z, origins, dirs, perturb=True)[0].square().mean().backward()
 
     rows = scenes * objects * rays * samples
     f = dec.field

@@ -20,7 +20,9 @@ from rich.table import Table
 from rich.tree import Tree
 
 from nerfrl import stages
+from nerfrl.flags import with_config_flags
 from nerfrl.stages import ConfigError, Stage
+from nerfrl.stages.pretrain import Config as PretrainConfig
 from nerfrl.store import Artifact, Store, StoreError, dir_size, resolve_root
 
 app = typer.Typer(
@@ -144,46 +146,24 @@ def collect(
 
 
 @app.command()
+@with_config_flags(PretrainConfig, skip=("device",))
 def pretrain(
-    encoder: Annotated[str | None, typer.Option(help="image or field.")] = None,
-    decoder: Annotated[
-        str | None,
-        typer.Option(help="comp-nerf, global-nerf, comp-conv, global-conv, curl or multi-curl."),
-    ] = None,
     data: Annotated[str | None, typer.Option(help="collect artifact id [default: newest].")] = None,
     env: Annotated[str | None, typer.Option(help="Pick the newest dataset of this env.")] = None,
-    epochs: Annotated[int | None, typer.Option(help="Passes over the training set.")] = None,
-    batch: Annotated[int | None, typer.Option(help="Scenes per step.")] = None,
-    lr: Annotated[float | None, typer.Option(help="Adam learning rate.")] = None,
-    rays: Annotated[int | None, typer.Option(help="Rays per scene per step.")] = None,
-    samples: Annotated[int | None, typer.Option(help="Samples per ray.")] = None,
-    latent: Annotated[int | None, typer.Option(help="Latent size per object.")] = None,
-    norm: Annotated[
-        str | None, typer.Option(help="Image encoder ResNet normalisation: batch or group.")
-    ] = None,
-    seed: SeedOpt = None,
-    preset: PresetOpt = "tiny",
+    preset: Annotated[
+        str, typer.Option(help="Parameter preset: tiny (minutes), cpu (learns on a CPU) or paper.")
+    ] = "tiny",
     device: DeviceOpt = "auto",
     as_json: JsonOpt = False,
+    **overrides: Any,
 ) -> None:
-    """Train an encoder with a NeRF, convolutional or contrastive objective."""
+    """Train an encoder with a NeRF, convolutional or contrastive objective (every field of the
+    pretrain config is a flag; `--preset` fills the rest)."""
     stage = stages.load("pretrain")
-    cfg = stage.make_config(
-        preset,
-        encoder=encoder,
-        decoder=decoder,
-        epochs=epochs,
-        batch=batch,
-        lr=lr,
-        rays=rays,
-        samples=samples,
-        latent=latent,
-        norm=norm,
-        seed=seed,
-        device=device,
-    )
     store = _store()
     inputs = {"data": _resolve_input(store, "data", "collect", data, env)}
+    cfg = stage.make_config(preset, env=inputs["data"].manifest.get("env"), device=device,
+                            **overrides)  # fmt: skip
     _run(stage, cfg, inputs, as_json)
 
 
@@ -194,14 +174,20 @@ def freeze(
     ] = None,
     checkpoint: Annotated[str | None, typer.Option(help="best, last or an epoch.")] = None,
     env: Annotated[str | None, typer.Option(help="Pick the newest pretrain of this env.")] = None,
+    probe_data: Annotated[
+        str | None,
+        typer.Option(help="collect artifact (another seed) the per-object probes also score."),
+    ] = None,
     device: DeviceOpt = "auto",
     as_json: JsonOpt = False,
 ) -> None:
-    """Freeze a trained encoder for RL (eval-mode weights + latent statistics)."""
+    """Freeze a trained encoder for RL (eval-mode weights + latent statistics + probes)."""
     stage = stages.load("freeze")
     cfg = stage.make_config(None, checkpoint=checkpoint, device=device)
     store = _store()
     inputs = {"pretrain": _resolve_input(store, "from", "pretrain", from_, env)}
+    if probe_data is not None:
+        inputs["probe"] = _resolve_input(store, "probe-data", "collect", probe_data)
     _run(stage, cfg, inputs, as_json)
 
 

@@ -1,10 +1,12 @@
 """Decoders: shapes of renders, hierarchical sampling, ray sampling from the masks."""
 
+import pytest
 import torch
 
 from nerfrl import nerf
 from nerfrl.models.data import Dataset, to_batch
 from nerfrl.models.decoders import ConvDecoder, NerfDecoder
+from nerfrl.models.decoders.nerf import LatentField
 
 
 def decoder(dataset: Dataset, **kw: object) -> NerfDecoder:
@@ -46,7 +48,7 @@ def test_foreground_rays_come_from_the_dilated_mask(dataset: Dataset) -> None:
     dec.rays = 200
     b = to_batch(dataset, [0, 1])
     mask = b.masks[:, 0].amax(1)
-    idx = dec.sample_pixels(mask, b.cameras[:, 0])
+    idx = dec.sample_pixels(b.masks[:, 0], b.cameras[:, 0])
     dilated = torch.nn.functional.max_pool2d(mask[:, None], 3, 1, 1)[:, 0].flatten(1)
     assert dilated.gather(1, idx).all()
 
@@ -56,3 +58,63 @@ def test_conv_decoder_image_size_for_any_resolution() -> None:
         dec = ConvDecoder(8, res)
         out = dec.decode(torch.randn(2, 3, 8), torch.rand(2, 4, 3, 4) + 0.1)
         assert out.shape == (2, 4, *res, 3)
+
+
+def test_object_balance_gives_a_small_object_its_share_of_rays() -> None:
+    ws = [[-1.0, -1.0, -1.0], [1.0, 1.0, 1.0]]
+    masks = torch.zeros(1, 2, 32, 32)
+    masks[0, 0, 6:16, 6:26] = 1  # a large object
+    masks[0, 1, 22, 16] = 1  # a one-pixel one
+    cam = nerf.look_at(torch.tensor([0.0, -4.0, 0.0]), torch.zeros(3), 40.0, (32, 32))[None]
+    counts = {}
+    for balance in ("pixels", "objects"):
+        torch.manual_seed(0)
+        dec = NerfDecoder(8, (32, 32), ws, rays=3000, samples=4, width=8, depth=1, dilate=1,
+                          balance=balance)  # fmt: skip
+        idx = dec.sample_pixels(masks, cam)[0]
+        own = torch.nn.functional.max_pool2d(masks[:, 1:], 3, 1, 1).flatten()
+        counts[balance] = float(own[idx].mean())
+    assert counts["pixels"] < 0.06 and counts["objects"] > 0.3  # 1 of 3 shares, not 9 of 273 px
+
+
+def test_silhouette_term_reaches_the_latents(dataset: Dataset) -> None:
+    z = torch.randn(2, 2, 8, requires_grad=True)
+
+    class Fixed(torch.nn.Module):
+        def forward(self, *_: torch.Tensor) -> torch.Tensor:
+            return z
+
+    grads = []
+    for weight in (0.0, 1.0):
+        torch.manual_seed(0)
+        dec = decoder(dataset, mask_weight=weight, sigma_bias=0.0, condition="every")
+        torch.manual_seed(1)
+        loss, metrics = dec.loss(Fixed(), to_batch(dataset, [0, 1]))
+        grads.append(torch.autograd.grad(loss, z)[0])
+        assert ("silhouette" in metrics) == (weight > 0)
+    assert not torch.allclose(grads[0], grads[1])
+
+
+def test_visible_opacity_shares_the_composed_weights(dataset: Dataset) -> None:
+    torch.manual_seed(0)
+    dec = decoder(dataset, sigma_bias=1.0)
+    b = to_batch(dataset, [0])
+    o, d = nerf.camera_rays(b.cameras[0, :1], nerf.pixel_centres(16, 16).expand(1, -1, 2))
+    colour, alpha = dec.render_rays(torch.randn(1, 2, 8), o, d, perturb=False)
+    assert alpha.shape == (1, 2, 256) and (alpha >= 0).all()
+    near, far, hit = nerf.ray_box(o, d, dec.lo, dec.hi)
+    assert (alpha.sum(1) <= 1 + 1e-5).all() and (alpha.sum(1)[~hit] == 0).all()
+
+
+def test_every_layer_conditioning_and_the_authors_field() -> None:
+    field = LatentField(8, width=300, depth=3, freqs=0, embed=64)
+    assert [m.out_features for m in field.hidden] == [300, 300] and field.out.in_features == 300
+    assert field.embed[0].in_features == 3 and field.inp.in_features == 64
+    every = LatentField(8, width=16, depth=3, condition="every")
+    assert every.lat.out_features == 3 * 16
+    x = torch.rand(1, 5, 3) * 2 - 1
+    s1, _ = every(x, torch.zeros(1, 1, 8))
+    s2, _ = every(x, torch.ones(1, 1, 8))
+    assert not torch.allclose(s1, s2)
+    with pytest.raises(ValueError, match="valid: input, every"):
+        LatentField(8, condition="film")

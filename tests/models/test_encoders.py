@@ -6,6 +6,7 @@ import torch
 from nerfrl.models import build_model
 from nerfrl.models.data import Dataset, to_batch
 from nerfrl.models.encoders import FieldEncoder, ImageEncoder
+from nerfrl.models.encoders.convnet import ConvNet
 from nerfrl.models.encoders.image import normalise_cameras
 from nerfrl.models.encoders.resnet import Conv, ResNet18, fuse_batchnorm
 from tests.models.conftest import tiny
@@ -105,3 +106,39 @@ def test_gradients_reach_the_encoder(dataset: Dataset, encoder: str) -> None:
     grads = [p.grad for p in model.encoder.parameters()]
     assert all(g is not None for g in grads)
     assert sum(float(g.abs().sum()) for g in grads) > 0
+
+
+def test_flattened_maps_keep_where_objects_are() -> None:
+    assert ResNet18.map_size(150, 200) == (512, 5, 7)  # the authors' 17,920 values per view
+    assert ResNet18(pool="none")(torch.rand(1, 3, 150, 200)).shape == (1, 512, 5, 7)
+    assert ConvNet.map_size(64, 64) == (128, 4, 4)
+    assert ConvNet(norm="group")(torch.rand(2, 3, 64, 64)).shape == (2, 128, 4, 4)
+    enc = ImageEncoder(2, (64, 64), 8, enc_res=0, cnn="convnet", pool="flatten", norm="none")
+    assert enc.g[0].in_features == 128 * 4 * 4 + 12
+    x = torch.zeros(1, 1, 64, 64, 3)
+    left, right = torch.zeros(1, 1, 2, 64, 64), torch.zeros(1, 1, 2, 64, 64)
+    left[..., 20:30, 5:15], right[..., 20:30, 45:55] = 1, 1
+    x[..., :] = 0.9
+    cams = torch.eye(3, 4).expand(1, 1, 3, 4) + 0.01
+    za, zb = enc(x, left, cams), enc(x, right, cams)
+    assert not torch.allclose(za, zb, atol=1e-4)  # the same blob elsewhere: another latent
+    with pytest.raises(ValueError, match="valid: resnet18, convnet"):
+        ImageEncoder(2, (64, 64), cnn="vgg")
+    with pytest.raises(ValueError, match="valid: mean, flatten"):
+        ImageEncoder(2, (64, 64), pool="max")
+
+
+def test_paper_preset_builds_the_authors_architecture() -> None:
+    from nerfrl.models.data import DataSpec
+    from nerfrl.stages.pretrain import PRESETS, Config
+
+    spec = DataSpec("door", ("door", "pusher"), 4, (150, 200),
+                    ((-0.27, -0.27, 0.0), (0.34, 0.03, 0.3)), False, 10)  # fmt: skip
+    model = build_model(Config(**PRESETS["paper"]), spec)  # type: ignore[arg-type]
+    enc, field = model.encoder, model.decoder.field
+    assert enc.g[0].in_features == 512 * 5 * 7 + 12 and enc.g[0].out_features == 128
+    assert enc.cnn.pool == "none" and enc.size == (150, 200)
+    assert field.freqs == 0 and field.embed[0].in_features == 3 and field.inp.in_features == 64
+    assert [field.inp.out_features, *(m.out_features for m in field.hidden)] == [300, 300, 300]
+    assert field.out.out_features == 4 and field.lat.in_features == 64
+    assert model.decoder.samples == 100 and model.decoder.fg_fraction == 1.0

@@ -36,6 +36,10 @@ def test_workers_do_not_change_the_bytes(tmp_path: Path) -> None:
     assert metrics[1]["n"] == n and metrics[1]["shards"] == 2
     assert metrics[1]["episodes"] == metrics[2]["episodes"] == len(np.unique(a["episode"]))
     assert metrics[1]["obs_per_s"] > 0
+    assert metrics[1]["shapes"] == len(np.unique(a["shape_params"], axis=0))
+    # push restarts with a new box often, so a dataset holds many box configurations
+    assert a["step"].max() < offline.PUSH_EPISODE <= 25
+    assert metrics[1]["episodes"] >= n // offline.PUSH_EPISODE
     # trajectories: steps count up within an episode, episodes are numbered in order
     e, s = a["episode"], a["step"]
     assert e[0] == 0 and np.all(np.diff(e) >= 0) and np.all(np.diff(e) <= 1)

@@ -48,6 +48,21 @@ def test_freeze_is_bitwise_deterministic(pretrained: Path, tmp_path: Path) -> No
     assert np.allclose(stats["mean"], z1.mean(0), atol=1e-6)
 
 
+def test_freeze_probes_each_object_on_held_out_episodes_and_another_seed(
+    pretrained: Path, tmp_path: Path
+) -> None:
+    other = tmp_path / "other"
+    write_synthetic(other / "data.zarr", n=6, views=2, res=16, seed=9)
+    out = tmp_path / "freeze"
+    out.mkdir()
+    metrics = freeze.run(freeze.Config(probe_fit=3), {"pretrain": pretrained, "probe": other}, out)
+    probes = json.loads((out / "probes.json").read_text())
+    for where in ("heldout", "other"):
+        for probe in ("linear", "knn", "mlp"):
+            assert f"{where}_{probe}_red_x" in probes and f"{where}_{probe}_blue_z" in probes
+            assert metrics[f"{where}_{probe}_r2_mean"] == probes[f"{where}_{probe}_r2_mean"]
+
+
 def test_freeze_rejects_unknown_checkpoint(pretrained: Path, tmp_path: Path) -> None:
     with pytest.raises(ValueError, match="valid: best, last"):
         freeze.run(freeze.Config(checkpoint="7"), {"pretrain": pretrained}, tmp_path)

@@ -110,6 +110,15 @@ class DoorEnv(NerfrlEnv):
     def _state(self) -> np.ndarray:
         return np.concatenate([self.data.mocap_pos[0], [self.opening]])
 
+    @staticmethod
+    def probe_targets(state: np.ndarray, keypoints: np.ndarray) -> dict[str, dict[str, np.ndarray]]:
+        """What each object's latent should know: the door its opening and handle, the pusher
+        its position (state [N, 4], keypoints [N, 5, 3] as collected)."""
+        handle = keypoints[:, 0]
+        return {"door": {"opening": state[:, 3], "handle_x": handle[:, 0],
+                         "handle_y": handle[:, 1], "handle_z": handle[:, 2]},
+                "pusher": {"x": state[:, 0], "y": state[:, 1], "z": state[:, 2]}}
+
     def oracle_action(self) -> np.ndarray:
         """Back off in front of the handle, line up beside its left face, push it in +x."""
         c, h = self.handle_box()

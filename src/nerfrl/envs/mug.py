@@ -201,6 +201,14 @@ class MugEnv(NerfrlEnv):
     def _state(self) -> np.ndarray:
         return self.mug_pos
 
+    @staticmethod
+    def probe_targets(state: np.ndarray, keypoints: np.ndarray) -> dict[str, dict[str, np.ndarray]]:
+        """The mug's position; the hook's pole tip (keypoint 3), which the report skips when the
+        hook does not move across the dataset."""
+        tip = keypoints[:, 3]
+        return {"mug": {"x": state[:, 0], "y": state[:, 1], "z": state[:, 2]},
+                "hook": {"tip_x": tip[:, 0], "tip_y": tip[:, 1], "tip_z": tip[:, 2]}}
+
     def oracle_action(self) -> np.ndarray:
         """Get in front of the pole tip, line the handle opening up with the pole, slide on."""
         p = self.mug_pos

@@ -11,6 +11,7 @@ from collections.abc import Iterator
 import numpy as np
 
 MAX_EPISODE = 200  # offline trajectories are cut after this many steps
+PUSH_EPISODE = 25  # push restarts with a new box this often: ~40 box configurations per 1000
 Sampler = Iterator[tuple[int, int]]
 
 
@@ -30,13 +31,15 @@ def mug_samples(env, rng: np.random.Generator, count: int) -> Sampler:
 
 
 def push_samples(env, rng: np.random.Generator, count: int) -> Sampler:
-    """Pusher moves in random directions biased towards the box; new box once it falls off."""
+    """Pusher moves in random directions biased towards the box; a new box (shape, colour, pose)
+    once it falls off or after PUSH_EPISODE steps, so a dataset covers many box configurations
+    rather than long pushes of a few."""
     done, episode = 0, -1
     while done < count:
         env.reset(seed=int(rng.integers(2**31)))
         episode += 1
         direction = None
-        for step in range(MAX_EPISODE):
+        for step in range(PUSH_EPISODE):
             if done == count:
                 return
             yield episode, step

@@ -101,6 +101,16 @@ class PushEnv(NerfrlEnv):
         return np.concatenate([d.mocap_pos[0, :2], d.xpos[self.box_body, :2],
                                d.xquat[self.box_body]])
 
+    @staticmethod
+    def probe_targets(state: np.ndarray, keypoints: np.ndarray) -> dict[str, dict[str, np.ndarray]]:
+        """The pusher's xy; the box's xy and yaw (as cos/sin of twice the yaw: a box looks the
+        same turned by 180 degrees). state [N, 8]: pusher xy, box xy, box quaternion (w x y z)."""
+        w, x, y, z = state[:, 4], state[:, 5], state[:, 6], state[:, 7]
+        yaw = np.arctan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z))
+        return {"pusher": {"x": state[:, 0], "y": state[:, 1]},
+                "box": {"x": state[:, 2], "y": state[:, 3], "cos2yaw": np.cos(2 * yaw),
+                        "sin2yaw": np.sin(2 * yaw)}}
+
     def oracle_action(self) -> np.ndarray:
         """Get behind the box (going around it), then push it through its centre to the goal."""
         box, p = self.box_pos[:2], self.data.mocap_pos[0, :2].copy()

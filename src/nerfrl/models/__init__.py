@@ -30,10 +30,19 @@ class ModelConfig(Protocol):
     field_cube: float
     enc_res: int
     norm: str
+    cnn: str
+    pool: str
+    hidden: int
+    condition: str
+    sigma_bias: float
+    rgb_bias: float
+    balance: str
+    mask_weight: float
+    embed: int
     curl_view: int
 
 
-NORMS = ("batch", "group")
+NORMS = ("batch", "group", "none")
 
 
 def validate(encoder: str, decoder: str, norm: str = "batch") -> None:
@@ -91,7 +100,8 @@ def encoder_kwargs(cfg: ModelConfig, spec: DataSpec) -> dict[str, Any]:
             raise ValueError(f"curl_view {cfg.curl_view} out of range; valid: 0..{spec.views - 1}")
         kw |= {"views": [cfg.curl_view], "use_masks": False}
     if cfg.encoder == "image":
-        kw |= {"enc_res": cfg.enc_res, "norm": cfg.norm}
+        kw |= {"enc_res": cfg.enc_res, "norm": cfg.norm, "cnn": cfg.cnn, "pool": cfg.pool,
+               "hidden": cfg.hidden}
     else:
         kw |= {"workspace": field_box(spec, cfg.field_cube), "grid": cfg.grid}
     return kw
@@ -127,6 +137,8 @@ def build_model(cfg: ModelConfig, spec: DataSpec) -> AutoEncoder:
         decoder: nn.Module = NerfDecoder(
             k, spec.res, ws, cfg.rays, cfg.samples, cfg.hierarchical, cfg.importance,
             cfg.fg_fraction, cfg.dilate, cfg.width, cfg.depth, cfg.freqs,
+            condition=cfg.condition, sigma_bias=cfg.sigma_bias, rgb_bias=cfg.rgb_bias,
+            balance=cfg.balance, mask_weight=cfg.mask_weight, embed=cfg.embed,
         )  # fmt: skip
     elif d.kind == "conv":
         decoder = ConvDecoder(k, spec.res)

@@ -37,6 +37,7 @@ class Dataset:
     perturbed_masks: np.ndarray | None = None
     perturbed_cameras: np.ndarray | None = None
     keypoints: np.ndarray | None = None  # float32 [N, K, 3] expert keypoints, when collected
+    state: np.ndarray | None = None  # float32 [N, S] the env's state vector, when collected
 
 
 @dataclass(frozen=True)
@@ -93,6 +94,7 @@ def load(artifact: Path) -> Dataset:
         cameras=np.asarray(g["cameras"][:], dtype=np.float32),
         episode=np.asarray(g["episode"][:], dtype=np.int64),
         keypoints=np.asarray(g["keypoints"][:], dtype=np.float32) if "keypoints" in g else None,
+        state=np.asarray(g["state"][:], dtype=np.float32) if "state" in g else None,
         **extra,
     )
 

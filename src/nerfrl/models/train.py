@@ -6,6 +6,7 @@ import csv
 import json
 import math
 import os
+import sys
 import time
 from dataclasses import asdict
 from pathlib import Path
@@ -19,6 +20,18 @@ from torch import Tensor
 
 from nerfrl.models import AutoEncoder, ModelConfig, build_model, encoder_kwargs
 from nerfrl.models.data import Batch, Dataset, epoch_batches, split, to_batch
+
+# Model fields older pretrain artifacts predate, with the values those artifacts were built with
+# (version 1 had no `norm` and used GroupNorm; version 3 added the rest).
+BEFORE_V3: dict[str, Any] = {
+    "norm": "group", "cnn": "resnet18", "pool": "mean", "hidden": 256, "condition": "input",
+    "sigma_bias": -3.0, "rgb_bias": -3.0, "balance": "pixels", "mask_weight": 0.0, "embed": 0,
+}  # fmt: skip
+
+
+# The report's numbers shown in progress lines and repeated for the untrained encoder.
+HEADLINE = ("psnr_region", "psnr_full", "psnr_region_gain", "linear_r2_mean", "knn_r2_mean",
+            "mlp_r2_mean")  # fmt: skip
 
 
 def resolve_device(device: str) -> torch.device:
@@ -46,26 +59,21 @@ def checkpoint_epochs(wanted: tuple[int, ...], epochs: int) -> list[int]:
 
 @torch.no_grad()
 def evaluate(model: AutoEncoder, batch: Batch) -> tuple[dict[str, float], dict[str, Tensor]]:
-    """Validation metrics (and images for reconstructing decoders).
-
-    Reconstructions: masked PSNR per view (target I o M_tot), averaged over views and samples.
-    Contrastive: the InfoNCE loss and top-1 accuracy on the validation batch.
-    """
+    """Grid images for reconstructing decoders (the composed scene and each object alone);
+    the validation InfoNCE loss and top-1 accuracy for contrastive ones."""
     model.eval()
     dec = model.decoder
-    if not dec.reconstructs:
-        _, metrics = model.loss(batch)
+    try:
+        if not dec.reconstructs:
+            _, metrics = model.loss(batch)
+            return {f"val_{k}": v for k, v in metrics.items()}, {}
+        z = model.encoder(batch.images, batch.masks, batch.cameras)
+        images = {"recon": dec.reconstruct(z, batch.cameras).float().clamp(0, 1)}
+        if hasattr(dec, "render_objects") and z.shape[1] > 1:
+            images["objects"] = dec.render_objects(z, batch.cameras).float().clamp(0, 1)
+        return {}, images
+    finally:
         model.train()
-        return {f"val_{k}": v for k, v in metrics.items()}, {}
-    z = model.encoder(batch.images, batch.masks, batch.cameras)
-    recon = dec.reconstruct(z, batch.cameras).float().clamp(0, 1)
-    mse = (recon - batch.target).pow(2).mean((2, 3, 4))  # [B, V]
-    images = {"recon": recon}
-    if hasattr(dec, "render_objects") and z.shape[1] > 1:
-        images["objects"] = dec.render_objects(z, batch.cameras).float().clamp(0, 1)
-    model.train()
-    per_view = [psnr(float(x)) for x in mse.flatten()]
-    return {"val_psnr": float(np.mean(per_view)), "val_mse": float(mse.mean())}, images
 
 
 def save_grid(path: Path, batch: Batch, images: dict[str, Tensor]) -> None:
@@ -102,10 +110,43 @@ def plot_loss(path: Path, steps: list[int], losses: list[float]) -> None:
     plt.close(fig)
 
 
+def plot_quality(path: Path, rows: list[dict[str, float]]) -> None:
+    """Time to quality: PSNR gain over the mean image and mean probe R^2 against training time."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    minutes = [r["train_minutes"] for r in rows]
+    fig, axes = plt.subplots(1, 2, figsize=(9, 3.2))
+    if "psnr_region_gain" in rows[0]:
+        axes[0].plot(minutes, [r["psnr_region_gain"] for r in rows], "o-")
+        axes[0].axhline(0, color="grey", lw=0.8, ls="--")
+    axes[0].set(xlabel="training minutes", ylabel="loss-region PSNR - mean image (dB)")
+    for key, label in (("knn_r2_mean", "kNN probe"), ("linear_r2_mean", "linear probe")):
+        if key in rows[0]:
+            axes[1].plot(minutes, [r.get(key, float("nan")) for r in rows], "o-", label=label)
+    axes[1].set(xlabel="training minutes", ylabel="mean R^2 (held-out episodes)", ylim=(-0.5, 1))
+    axes[1].legend()
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+
+
+def lr_at(cfg: Any, step: int) -> float:
+    """Linear warm-up over `cfg.warmup` steps, then constant."""
+    return cfg.lr * min(1.0, (step + 1) / cfg.warmup) if cfg.warmup > 0 else cfg.lr
+
+
 def train(cfg: Any, ds: Dataset, out_dir: Path, progress: bool = True) -> dict[str, Any]:
     """Train the encoder/decoder of `cfg` (a pretrain Config) on `ds`, writing into out_dir:
-    checkpoints/epoch_XXXX.pt + index.json, model.json, loss.csv/json/png, grids/epoch_XXXX.png.
+    checkpoints/epoch_XXXX.pt + index.json, model.json, loss.csv/json/png, grids/epoch_XXXX.png,
+    report.json/quality.png (the representation report at epoch 0, every `report_every` steps
+    and every kept epoch). epochs=0 keeps the untrained encoder as the only checkpoint;
+    minutes > 0 stops once that much training time is spent, keeping the epoch it stopped in.
     """
+    from nerfrl.models.report import Reporter
+
     mcfg: ModelConfig = cfg
     t0 = time.perf_counter()
     set_threads()
@@ -118,8 +159,8 @@ def train(cfg: Any, ds: Dataset, out_dir: Path, progress: bool = True) -> dict[s
     amp = device.type == "cuda" and cfg.amp
     dtype = torch.bfloat16 if amp and torch.cuda.is_bf16_supported() else torch.float16
     scaler = torch.amp.GradScaler("cuda", enabled=amp and dtype == torch.float16)
-    val_pick = val_idx[: cfg.val_samples] if len(val_idx) else train_idx[: cfg.val_samples]
-    val_batch = to_batch(ds, val_pick, device)
+    reporter = Reporter(ds, train_idx, val_idx, samples=cfg.val_samples, seed=cfg.seed)
+    grid_batch = to_batch(ds, reporter.pick[:3], device)
     ckpt_dir, grid_dir = out_dir / "checkpoints", out_dir / "grids"
     ckpt_dir.mkdir(parents=True)
     grid_dir.mkdir()
@@ -134,7 +175,33 @@ def train(cfg: Any, ds: Dataset, out_dir: Path, progress: bool = True) -> dict[s
     wanted = checkpoint_epochs(tuple(cfg.checkpoints), cfg.epochs)
     log: list[tuple[int, int, float]] = []
     evals: dict[int, dict[str, float]] = {}
-    step = 0
+    rows: list[dict[str, float]] = []
+    step, train_s = 0, 0.0
+
+    def report(epoch: float) -> dict[str, float]:
+        row = {"step": step, "epoch": epoch, "train_minutes": train_s / 60,
+               **reporter(model, device)}  # fmt: skip
+        if not model.decoder.reconstructs:
+            row |= evaluate(model, to_batch(ds, reporter.pick, device))[0]
+        rows.append(row)
+        (out_dir / "report.json").write_text(json.dumps(rows, indent=1))
+        if progress:
+            shown = ", ".join(f"{k} {row[k]:.3g}" for k in HEADLINE if k in row)
+            sys.stderr.write(f"report: step {step}, {row['train_minutes']:.1f} min: {shown}\n")
+        return row
+
+    def keep(epoch: int, row: dict[str, float]) -> None:
+        evals[epoch] = row
+        torch.save({"model": model.state_dict(), "epoch": epoch, "metrics": row},
+                   ckpt_dir / f"epoch_{epoch:04d}.pt")  # fmt: skip
+        save_grid(grid_dir / f"epoch_{epoch:04d}.png", grid_batch, evaluate(model, grid_batch)[1])
+
+    def out_of_time() -> bool:
+        return cfg.minutes > 0 and train_s >= 60 * cfg.minutes
+
+    untrained = report(0)
+    if cfg.epochs == 0:
+        keep(0, untrained)
     from nerfrl.progress import progress_bar
 
     with progress_bar(disable=not progress, transient=True) as bar:
@@ -144,6 +211,9 @@ def train(cfg: Any, ds: Dataset, out_dir: Path, progress: bool = True) -> dict[s
             for idx in epoch_batches(train_idx, cfg.batch, rng):
                 if len(idx) < 2 and not model.decoder.reconstructs:
                     continue  # InfoNCE needs negatives
+                t_step = time.perf_counter()
+                for group in opt.param_groups:
+                    group["lr"] = lr_at(cfg, step)
                 batch = to_batch(ds, idx, device)
                 with torch.autocast(device.type, dtype=dtype, enabled=amp):
                     loss, _ = model.loss(batch)
@@ -153,21 +223,26 @@ def train(cfg: Any, ds: Dataset, out_dir: Path, progress: bool = True) -> dict[s
                 scaler.update()
                 model.decoder.after_step(model.encoder)
                 step += 1
+                train_s += time.perf_counter() - t_step
                 log.append((step, epoch, float(loss.detach())))
                 bar.advance(task)
-            if epoch in wanted:
-                metrics, images = evaluate(model, val_batch)
-                evals[epoch] = metrics
-                torch.save(
-                    {"model": model.state_dict(), "epoch": epoch, "metrics": metrics},
-                    ckpt_dir / f"epoch_{epoch:04d}.pt",
-                )
-                save_grid(grid_dir / f"epoch_{epoch:04d}.png", val_batch, images)
-    key, sign = ("val_psnr", 1.0) if model.decoder.reconstructs else ("val_infonce", -1.0)
+                if cfg.report_every > 0 and step % cfg.report_every == 0:
+                    report(step / per_epoch)
+                if out_of_time():
+                    break
+            if epoch in wanted or out_of_time():
+                keep(epoch, report(epoch) if rows[-1]["step"] != step else rows[-1])
+            if out_of_time():
+                break
+    key, sign = ("psnr_region", 1.0) if model.decoder.reconstructs else ("val_infonce", -1.0)
+    if key not in untrained:  # no held-out reconstructions (contrastive) nor probes
+        key, sign = "step", 1.0
     best = max(evals, key=lambda e: sign * evals[e][key])
-    index = {"epochs": sorted(evals), "best": best, "last": cfg.epochs, "metric": key,
+    last = max(evals)
+    index = {"epochs": sorted(evals), "best": best, "last": last, "metric": key,
              "values": {str(e): evals[e] for e in sorted(evals)}}  # fmt: skip
     (ckpt_dir / "index.json").write_text(json.dumps(index, indent=1))
+    plot_quality(out_dir / "quality.png", rows)
     with open(out_dir / "loss.csv", "w", newline="") as f:
         w = csv.writer(f)
         w.writerow(["step", "epoch", "loss"])
@@ -176,16 +251,19 @@ def train(cfg: Any, ds: Dataset, out_dir: Path, progress: bool = True) -> dict[s
                                                    "loss": [x for _, _, x in log]}))  # fmt: skip
     if log:
         plot_loss(out_dir / "loss.png", [s for s, _, _ in log], [x for _, _, x in log])
-    final = evals[cfg.epochs]
+    final = evals[last]
     return {
         "final_loss": float(np.mean([x for *_, x in log[-10:]])) if log else float("nan"),
         "first_loss": log[0][2] if log else float("nan"),
         "steps": step,
+        "train_minutes": train_s / 60,
         "seconds": time.perf_counter() - t0,
         "best_epoch": best,
         "train_samples": len(train_idx),
         "val_samples": len(val_idx),
-        **{k: float(v) for k, v in final.items()},
+        "val_episodes": len(np.unique(ds.episode[val_idx])),
+        **{k: float(v) for k, v in final.items() if k not in ("step", "epoch")},
+        **{f"untrained_{k}": untrained[k] for k in HEADLINE if k in untrained},
     }
 
 
@@ -204,9 +282,8 @@ def load_checkpoint(pretrain_dir: Path, which: str = "best") -> tuple[AutoEncode
         raise ValueError(f"checkpoint {which!r} not found; valid: best, last, {index['epochs']}")
     spec = DataSpec(**{**info["spec"], "objects": tuple(info["spec"]["objects"]),
                        "res": tuple(info["spec"]["res"])})  # fmt: skip
-    # Version-1 pretrain artifacts predate the `norm` option; their ResNets used GroupNorm.
     saved = json.loads((pretrain_dir / "config.json").read_text())
-    cfg = SimpleNamespace(**{"norm": "group", **saved})
+    cfg = SimpleNamespace(**{**BEFORE_V3, **saved})
     model = build_model(cfg, spec)  # type: ignore[arg-type]
     state = torch.load(pretrain_dir / "checkpoints" / f"epoch_{epoch:04d}.pt", map_location="cpu")
     model.load_state_dict(state["model"])

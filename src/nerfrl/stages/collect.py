@@ -19,7 +19,7 @@ from typing import TYPE_CHECKING, Any
 if TYPE_CHECKING:
     import numpy as np
 
-VERSION = 1
+VERSION = 2  # 2: push restarts every 25 steps (was: when the box fell off, ~48 steps)
 INPUTS: dict[str, str] = {}
 SUMMARY = ("env", "n", "views", "res", "seed")
 ENV_NAMES = ("mug", "push", "door")  # == nerfrl.envs.ENVS keys (not imported: no mujoco here)
@@ -52,6 +52,9 @@ class Config:
 # compositional-NeRF preprint is not sized in the paper, 50,000 like door.
 PRESETS: dict[str, dict[str, dict[str, Any]]] = {
     "tiny": {"mug": {"n": 32}, "push": {"n": 32}, "door": {"n": 32}},
+    # what the `cpu` pretrain preset sees in its 30-45 minutes (~2 epochs), with room to hold
+    # out a few hundred episodes for the representation report
+    "cpu": {"mug": {"n": 4000}, "push": {"n": 8000}, "door": {"n": 8000}},
     "paper": {"mug": {"n": 10000}, "push": {"n": 50000}, "door": {"n": 50000}},
 }
 
@@ -111,6 +114,7 @@ def run(cfg: Config, inputs: dict[str, Path], out_dir: Path) -> dict[str, float 
     jobs = _jobs(cfg)
     t0 = time.perf_counter()
     offset, episodes, successes = 0, 0, 0
+    shapes: set[bytes] = set()
     with progress_bar(transient=True) as progress:
         task = progress.add_task(f"collect {cfg.env}", total=cfg.n)
         if cfg.workers == 1 or len(jobs) == 1:
@@ -125,6 +129,7 @@ def run(cfg: Config, inputs: dict[str, Path], out_dir: Path) -> dict[str, float 
                 shard["episode"] = shard["episode"] + episodes
                 episodes = int(shard["episode"].max()) + 1
                 successes += int(shard.pop("success").sum())
+                shapes.update(row.tobytes() for row in shard["shape_params"])
                 for k, x in shard.items():
                     if k not in arrays:
                         arrays[k] = group.create_array(
@@ -146,4 +151,5 @@ def run(cfg: Config, inputs: dict[str, Path], out_dir: Path) -> dict[str, float 
         "perturbed_views": cfg.perturbed_views,
     })
     return {"n": cfg.n, "seconds": round(seconds, 3), "obs_per_s": round(cfg.n / seconds, 2),
-            "episodes": episodes, "success_fraction": successes / cfg.n, "shards": len(jobs)}
+            "episodes": episodes, "shapes": len(shapes), "success_fraction": successes / cfg.n,
+            "shards": len(jobs)}

@@ -9,8 +9,8 @@ import json
 from dataclasses import asdict, dataclass
 from pathlib import Path
 
-VERSION = 1
-INPUTS: dict[str, str] = {"pretrain": "pretrain"}
+VERSION = 2  # 2: per-object probes (linear, kNN) on held-out episodes and an optional dataset
+INPUTS: dict[str, str] = {"pretrain": "pretrain"}  # optional "probe": a collect artifact
 SUMMARY: tuple[str, ...] = ("checkpoint",)
 
 
@@ -19,6 +19,7 @@ class Config:
     """Which checkpoint of the pretrain artifact to freeze."""
 
     checkpoint: str = "best"  # best | last | an epoch number, e.g. "30"
+    probe_fit: int = 2000  # training samples the per-object probes are fit on
     device: str = "auto"  # auto | cpu | cuda (not part of the artifact id)
 
 
@@ -26,8 +27,10 @@ PRESETS: dict[str, dict[str, object]] = {"tiny": {}, "paper": {"checkpoint": "be
 
 
 def run(cfg: Config, inputs: dict[str, Path], out_dir: Path) -> dict:
-    """Write encoder.pt (eval-mode state dict), encoder.json and latent_stats.npz; report the
-    latents' spread and a linear probe of the keypoints (models.probe) on held-out episodes."""
+    """Write encoder.pt (eval-mode state dict), encoder.json, latent_stats.npz and probes.json;
+    report the latents' spread, a linear probe of the keypoints (models.probe) and per-object
+    probes of each object's pose (models.report) on held-out episodes and, given inputs["probe"]
+    (a dataset collected with another seed), on that dataset."""
     import numpy as np
     import torch
 
@@ -69,6 +72,42 @@ def run(cfg: Config, inputs: dict[str, Path], out_dir: Path) -> dict:
     std = z.std(0)
     np.savez(out_dir / "latent_stats.npz", mean=z.mean(0), std=np.where(std > 1e-8, std, 1.0))
     probe = None if ds.keypoints is None else ridge_r2(z, ds.keypoints, ds.episode)
-    return {"epoch": epoch, "dim": frozen.dim, "samples": len(z), "method": method,
-            "latent_std_mean": float(std.mean()),
-            "probe_r2": probe}  # fmt: skip
+    metrics = {"epoch": epoch, "dim": frozen.dim, "samples": len(z), "method": method,
+               "latent_std_mean": float(std.mean()), "probe_r2": probe}  # fmt: skip
+    if ds.state is not None and ds.keypoints is not None:
+        other = load(Path(inputs["probe"])) if "probe" in inputs else None
+        probes = object_probes(frozen, ds, z, other, cfg.probe_fit)
+        (out_dir / "probes.json").write_text(json.dumps(probes, indent=1))
+        metrics |= {k: v for k, v in probes.items() if k.endswith("_r2_mean")}
+    return metrics
+
+
+def object_probes(frozen, ds, z, other, fit: int) -> dict[str, float]:  # noqa: ANN001
+    """Per-object probes fit on up to `fit` training-split samples of `ds`; scored on its
+    held-out episodes ("heldout_*") and on `other` ("other_*", a dataset of another seed)."""
+    import numpy as np
+
+    from nerfrl.models.data import split
+    from nerfrl.models.report import probe_report, probe_targets, summarise_probes
+
+    objects = list(ds.spec.objects)
+    m = frozen.encoder.m_lat
+    lat = z.reshape(len(z), m, -1)
+    train, held = split(ds.episode, 0.1, 0)
+    rng = np.random.default_rng(0)
+    fit_idx = rng.choice(train, min(fit, len(train)), replace=False)
+    targets = probe_targets(ds.spec.env, ds.state, ds.keypoints, objects)
+
+    def pick(t: dict, idx: np.ndarray) -> dict:
+        return {o: {k: v[idx] for k, v in d.items()} for o, d in t.items()}
+
+    sets = {"heldout": (lat[held], pick(targets, held))}
+    if other is not None and other.state is not None:
+        zo = frozen.encode(other.images, other.masks, other.cameras)
+        zo = zo.reshape(len(zo), m, -1)
+        sets["other"] = (zo, probe_targets(other.spec.env, other.state, other.keypoints, objects))
+    out: dict[str, float] = {}
+    for name, (z_test, t_test) in sets.items():
+        pr = probe_report(lat[fit_idx], pick(targets, fit_idx), z_test, t_test, objects)
+        out |= {f"{name}_{k}": v for k, v in (pr | summarise_probes(pr)).items()}
+    return out

@@ -9,7 +9,7 @@ import json
 from dataclasses import dataclass
 from pathlib import Path
 
-VERSION = 2  # 2: image encoder ResNet-18 with BatchNorm by default (was GroupNorm)
+VERSION = 3  # 3: the representation report, best by loss-region PSNR, epochs=0 (2: BatchNorm)
 INPUTS: dict[str, str] = {"data": "collect"}
 SUMMARY: tuple[str, ...] = ("encoder", "decoder", "epochs", "rays", "samples")
 
@@ -18,11 +18,11 @@ SUMMARY: tuple[str, ...] = ("encoder", "decoder", "epochs", "rays", "samples")
 class Config:
     """Defaults are the paper's settings (Sec. 4, App. B) where it states them."""
 
-    encoder: str = "image"  # image | field
+    encoder: str = "image"  # image (a CNN per masked view) | field (a 3D grid of pixel features)
     decoder: str = "comp-nerf"  # comp-nerf global-nerf comp-conv global-conv curl multi-curl
-    epochs: int = 100
+    epochs: int = 100  # passes over the training split (0: keep the untrained encoder)
     batch: int = 3  # scenes per step (paper: 3, one random view each for NeRF decoders)
-    lr: float = 1e-4  # Adam
+    lr: float = 1e-4  # Adam learning rate
     rays: int = 1024  # rays per scene per step
     samples: int = 100  # stratified samples per ray inside the workspace box
     hierarchical: bool = False  # paper: no hierarchical sampling
@@ -32,26 +32,56 @@ class Config:
     latent: int = 64  # k per object (global: 64 * m)
     width: int = 256  # NeRF MLP width
     depth: int = 8  # NeRF MLP layers
-    freqs: int = 6  # positional-encoding frequencies
+    freqs: int = 6  # positional-encoding frequencies (0: x itself, the authors' field)
+    embed: int = 0  # NeRF: x -> Linear(embed) + ReLU before it meets z (0: none; authors: 64)
     grid: int = 40  # field encoder grid points per axis
     field_cube: float = 0.5  # side (m) of the grid's cube at the workspace centre; 0: workspace
     enc_res: int = 32  # ResNet-18 input resolution of the image encoder
-    norm: str = "batch"  # ResNet-18 normalisation of the image encoder: batch | group
+    norm: str = "batch"  # image encoder CNN normalisation: batch | group | none
+    cnn: str = "resnet18"  # image encoder backbone: resnet18 | convnet
+    pool: str = "mean"  # image encoder CNN map -> feature: mean (global pooling) | flatten
+    hidden: int = 256  # image encoder per-view feature width (the authors': 128)
+    condition: str = "input"  # where z enters the NeRF MLP: input (first layer) | every layer
+    sigma_bias: float = -3.0  # NeRF density output bias at initialisation
+    rgb_bias: float = -3.0  # NeRF colour output bias at initialisation (sigmoid: 0.05)
+    balance: str = "pixels"  # loss-region rays: pixels (by area) | objects (equal per object)
+    mask_weight: float = 0.0  # weight of the per-object silhouette loss (paper: none)
+    warmup: int = 0  # steps of linear learning-rate warm-up
+    minutes: float = 0.0  # stop after this much training time (0: none; machine-dependent)
     curl_view: int = 0  # the single view CURL encodes
     checkpoints: tuple[int, ...] = (10, 30, 100)  # kept epochs (those <= epochs) and the last
     val_fraction: float = 0.1  # episodes held out for validation
-    val_samples: int = 8  # validation samples rendered for PSNR and grids
+    val_samples: int = 48  # held-out samples of the report, one per held-out episode if it can
+    report_every: int = 0  # steps between representation reports (0: kept epochs only)
     amp: bool = True  # bf16/fp16 autocast (CUDA only)
-    seed: int = 0
+    seed: int = 0  # initialisation, batches, rays and the train/val split
     device: str = "auto"  # auto | cpu | cuda (not part of the artifact id)
 
 
+# tiny: a smoke test in minutes. cpu: what learns fastest on a 2-core CPU, measured (README,
+# "Making NeRF supervision learn"): a strided CNN on the full-resolution masked views with its
+# map flattened, GroupNorm, z in every layer of a small field, each object's rays balanced, a
+# silhouette term, lr 1e-3 with warm-up. paper: the authors' architecture and loss region.
 PRESETS: dict[str, dict[str, object]] = {
     "tiny": {"epochs": 3, "rays": 64, "samples": 16, "width": 64, "depth": 3, "grid": 8,
-             "enc_res": 32, "field_cube": 0.0, "fg_fraction": 0.8, "lr": 1e-3, "val_samples": 2,
+             "enc_res": 32, "field_cube": 0.0, "fg_fraction": 0.8, "lr": 1e-3, "val_samples": 8,
              "checkpoints": (1, 2)},
+    "cpu": {"epochs": 6, "batch": 12, "lr": 1e-3, "warmup": 200, "rays": 64, "samples": 32,
+            "width": 128, "depth": 4, "freqs": 4, "condition": "every", "rgb_bias": 0.0,
+            "cnn": "convnet", "pool": "flatten", "enc_res": 0, "norm": "group",
+            "balance": "objects", "dilate": 10, "mask_weight": 1.0, "fg_fraction": 0.8,
+            "field_cube": 0.0, "grid": 16, "val_samples": 48, "report_every": 300,
+            "checkpoints": (1, 2, 4, 6),
+            # ~28 (door) and ~20 (push, mug) training minutes on one core for collect's cpu
+            # sizes (door, push: 8000; mug: 4000, whose epochs are half as long)
+            "push": {"epochs": 4, "checkpoints": (1, 2, 4)},
+            "mug": {"epochs": 8, "checkpoints": (2, 4, 8)}},
     "paper": {"epochs": 100, "batch": 3, "lr": 1e-4, "samples": 100, "hierarchical": False,
               "fg_fraction": 1.0, "grid": 40, "field_cube": 0.5, "latent": 64,
+              "cnn": "resnet18", "pool": "flatten", "enc_res": 0, "norm": "batch", "hidden": 128,
+              "width": 300, "depth": 3, "freqs": 0, "embed": 64, "condition": "input",
+              "sigma_bias": 0.0, "rgb_bias": 0.0, "rays": 1024,
+              "dilate": 10,  # the authors' 29 px at 180 px, at the 64 px the paper collect renders
               "checkpoints": (10, 30, 100)},
 }  # fmt: skip
 

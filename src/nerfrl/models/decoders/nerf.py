@@ -9,33 +9,63 @@ from torch.nn import functional as F
 from nerfrl import nerf
 from nerfrl.models.data import Batch
 
+CONDITIONS = ("input", "every")
+BALANCES = ("pixels", "objects")
+
 
 class LatentField(nn.Module):
     """(sigma, rgb) = f(gamma(x), z). The first layer is split as W_x gamma(x) + W_z z so z is
     projected once per object, not once per point; every other layer is a plain width x width
     matmul over all points of all objects of all scenes (one call).
+
+    condition="every" adds a projection of z to every hidden layer too (as in conditional
+    occupancy networks): at initialisation z then moves the field as much as x does, instead of
+    entering once beside a positional encoding that dwarfs it. `freqs=0` feeds x itself (the
+    authors' field). `embed` > 0 first maps x through Linear(., embed) + ReLU before it meets z
+    (the authors': 64). The output biases set the field a training run starts from: density
+    `sigma_bias`, colour sigmoid(`rgb_bias`).
     """
 
-    def __init__(self, latent: int, width: int = 256, depth: int = 8, freqs: int = 6) -> None:
+    def __init__(
+        self,
+        latent: int,
+        width: int = 256,
+        depth: int = 8,
+        freqs: int = 6,
+        condition: str = "input",
+        sigma_bias: float = -3.0,
+        rgb_bias: float = -3.0,
+        embed: int = 0,
+    ) -> None:
         super().__init__()
-        self.freqs = freqs
-        self.inp = nn.Linear(3 * (1 + 2 * freqs), width)
-        self.lat = nn.Linear(latent, width, bias=False)
+        if condition not in CONDITIONS:
+            raise ValueError(f"unknown condition {condition!r}; valid: {', '.join(CONDITIONS)}")
+        self.freqs, self.width = freqs, width
+        d_x = 3 * (1 + 2 * freqs)
+        self.embed = nn.Sequential(nn.Linear(d_x, embed), nn.ReLU()) if embed else nn.Identity()
+        self.inp = nn.Linear(embed or d_x, width)
+        self.every = condition == "every"
+        self.lat = nn.Linear(latent, width * (depth if self.every else 1), bias=False)
         self.hidden = nn.ModuleList(nn.Linear(width, width) for _ in range(depth - 1))
         self.out = nn.Linear(width, 4)
-        nn.init.constant_(self.out.bias, -3.0)  # start nearly empty, not as a fog
+        with torch.no_grad():
+            self.out.bias.copy_(torch.tensor([sigma_bias, rgb_bias, rgb_bias, rgb_bias]))
 
     def forward(self, x: Tensor, z: Tensor) -> tuple[Tensor, Tensor]:
         """x: [B, P, 3] normalised to [-1, 1]; z: [B, m, k] -> sigma [B, m, P], rgb [B, m, P, 3]."""
-        h = self.inp(nerf.positional_encoding(x, self.freqs))[:, None] + self.lat(z)[:, :, None]
-        for layer in self.hidden:
+        zs = self.lat(z)[:, :, None].split(self.width, -1)
+        h = self.inp(self.embed(nerf.positional_encoding(x, self.freqs)))[:, None] + zs[0]
+        for i, layer in enumerate(self.hidden):
             h = layer(torch.relu(h))
+            if self.every:
+                h = h + zs[i + 1]
         out = self.out(torch.relu(h))
         return F.softplus(out[..., 0]), torch.sigmoid(out[..., 1:])
 
     def flops(self, points: int) -> int:
         """Multiply-add FLOPs of one forward over `points` rows (2 per MAC, matmuls only)."""
-        macs = sum(m.in_features * m.out_features for m in [self.inp, *self.hidden, self.out])
+        layers = [m for m in self.modules() if isinstance(m, nn.Linear) and m is not self.lat]
+        macs = sum(m.in_features * m.out_features for m in layers)
         return 2 * macs * points
 
 
@@ -43,6 +73,13 @@ class NerfDecoder(nn.Module):
     """D(z_1:m, K): rays from K clipped to the workspace box, stratified (+ hierarchical) samples,
     one field call for all objects, 3D composition, volume rendering. Background is black, as in
     the target I o M_tot.
+
+    Training rays come from the loss region, the union mask dilated by `dilate` pixels (the
+    authors: 29 px at 180 px), and a `1 - fg_fraction` share from the rest of the box's pixels.
+    balance="objects" gives every object's own mask (grown by one pixel) and the region as a whole
+    an equal share of those rays, so a 15-pixel end-effector is supervised as often as a door.
+    `mask_weight` > 0 adds a silhouette term: each object's visible opacity (its share of the
+    composed weights) against its mask, which tells each latent directly where its object is.
     """
 
     reconstructs = True
@@ -62,18 +99,29 @@ class NerfDecoder(nn.Module):
         depth: int = 8,
         freqs: int = 6,
         chunk: int = 2048,
+        condition: str = "input",
+        sigma_bias: float = -3.0,
+        rgb_bias: float = -3.0,
+        balance: str = "pixels",
+        mask_weight: float = 0.0,
+        embed: int = 0,
     ) -> None:
         super().__init__()
+        if balance not in BALANCES:
+            raise ValueError(f"unknown balance {balance!r}; valid: {', '.join(BALANCES)}")
         self.res = (int(res[0]), int(res[1]))
         self.rays, self.samples, self.chunk = rays, samples, chunk
         self.hierarchical, self.importance = hierarchical, importance or samples
         self.fg_fraction, self.dilate = fg_fraction, dilate
+        self.balance, self.mask_weight = balance, mask_weight
         ws = torch.tensor(workspace, dtype=torch.float32)
         self.register_buffer("lo", ws[0])
         self.register_buffer("hi", ws[1])
         extent = float((ws[1] - ws[0]).max())
         self.sigma_scale = 10.0 / extent  # softplus(0) ~ opacity 1 - e^-7 across the box
-        self.field = LatentField(latent, width, depth, freqs)
+        self.field = LatentField(
+            latent, width, depth, freqs, condition, sigma_bias, rgb_bias, embed
+        )
 
     def query(self, points: Tensor, z: Tensor) -> tuple[Tensor, Tensor]:
         """points [B, R, S, 3] world; z [B, m, k] -> sigma [B, m, R, S], rgb [B, m, R, S, 3]."""
@@ -83,58 +131,83 @@ class NerfDecoder(nn.Module):
         m = z.shape[1]
         return sigma.reshape(b, m, r, s) * self.sigma_scale, rgb.reshape(b, m, r, s, 3)
 
-    def render_rays(self, z: Tensor, origins: Tensor, dirs: Tensor, perturb: bool) -> Tensor:
-        """z [B, m, k]; origins, dirs [B, R, 3] -> colour [B, R, 3] of the composed scene."""
+    def render_rays(
+        self, z: Tensor, origins: Tensor, dirs: Tensor, perturb: bool
+    ) -> tuple[Tensor, Tensor]:
+        """z [B, m, k]; origins, dirs [B, R, 3] -> colour [B, R, 3] of the composed scene and
+        each object's visible opacity [B, m, R] (its share of the composed weights)."""
         near, far, _ = nerf.ray_box(origins, dirs, self.lo, self.hi)
         t, deltas = nerf.stratified_samples(near, far, self.samples, perturb)
 
-        def shade(t: Tensor, deltas: Tensor) -> tuple[Tensor, Tensor]:
+        def shade(t: Tensor, deltas: Tensor) -> tuple[Tensor, Tensor, Tensor]:
             pts = origins[..., None, :] + t[..., None] * dirs[..., None, :]
             sigma, rgb = self.query(pts, z)  # composed and rendered in fp32 (cumsum under AMP)
-            sigma, rgb = nerf.compose(sigma.float().movedim(1, 0), rgb.float().movedim(1, 0))
-            colour, weights, _ = nerf.volume_render(sigma, rgb, deltas)
-            return colour, weights
+            sigma = sigma.float().movedim(1, 0)  # [m, B, R, S]
+            total, colour_3d = nerf.compose(sigma, rgb.float().movedim(1, 0))
+            colour, weights, _ = nerf.volume_render(total, colour_3d, deltas)
+            share = sigma / total.clamp_min(1e-10)
+            return colour, weights, (share * weights).sum(-1).movedim(0, 1)
 
-        colour, weights = shade(t, deltas)
+        colour, weights, alpha = shade(t, deltas)
         if self.hierarchical:
             t, deltas = nerf.hierarchical_samples(t, weights, near, far, self.importance, perturb)
-            colour, _ = shade(t, deltas)
-        return colour
+            colour, _, alpha = shade(t, deltas)
+        return colour, alpha
 
-    def sample_pixels(self, mask: Tensor, cameras: Tensor) -> Tensor:
-        """Training pixels: `fg_fraction` of the rays from the dilated union mask, the rest from
-        background pixels, all among pixels whose ray crosses the workspace box.
+    def sample_pixels(self, masks: Tensor, cameras: Tensor) -> Tensor:
+        """Training pixels: `fg_fraction` of the rays from the loss region (per object when
+        balance="objects"), the rest from other pixels whose ray crosses the workspace box.
 
-        mask: [B, H, W] union mask; cameras: [B, 3, 4] -> pixel indices [B, rays] (row-major).
+        masks: [B, m, H, W] object masks; cameras: [B, 3, 4] -> pixel indices [B, rays].
         """
         h, w = self.res
-        pix = nerf.pixel_centres(h, w, mask.device)
-        o, d = nerf.camera_rays(cameras, pix.expand(mask.shape[0], -1, 2))
+        pix = nerf.pixel_centres(h, w, masks.device)
+        o, d = nerf.camera_rays(cameras, pix.expand(masks.shape[0], -1, 2))
         hit = nerf.ray_box(o, d, self.lo, self.hi)[2].float()
         k = 2 * self.dilate + 1
-        fg = F.max_pool2d(mask[:, None].float(), k, 1, self.dilate)[:, 0].flatten(1) * hit
+        grown = F.max_pool2d(masks.float(), k, 1, self.dilate).flatten(2) * hit[:, None]
+        fg = grown.amax(1)
+        fg_density = fg / fg.sum(1, keepdim=True).clamp_min(1)
+        if self.balance == "objects":  # each object's own mask, and the region, one share each
+            own = F.max_pool2d(masks.float(), 3, 1, 1).flatten(2) * hit[:, None]
+            own = own / own.sum(2, keepdim=True).clamp_min(1)
+            shares = torch.cat([own, fg_density[:, None]], 1)
+            present = (shares.sum(2) > 0).float().sum(1, keepdim=True).clamp_min(1)
+            fg_density = shares.sum(1) / present
         bg = (1.0 - fg) * hit
         n_fg, n_bg = fg.sum(1, keepdim=True), bg.sum(1, keepdim=True)
         f = torch.where(n_bg > 0, torch.full_like(n_fg, self.fg_fraction), torch.ones_like(n_fg))
         f = torch.where(n_fg > 0, f, torch.zeros_like(f))
-        weights = f * fg / n_fg.clamp_min(1) + (1 - f) * bg / n_bg.clamp_min(1)
+        weights = f * fg_density + (1 - f) * bg / n_bg.clamp_min(1)
         weights = torch.where(weights.sum(1, keepdim=True) > 0, weights, torch.ones_like(weights))
         return torch.multinomial(weights, self.rays, replacement=True)
 
     def loss(self, encoder: nn.Module, batch: Batch) -> tuple[Tensor, dict[str, float]]:
-        """||I^i o M_tot - D(z, K^i)||^2 on sampled rays of one random input view per scene."""
+        """||I^i o M_tot - D(z, K^i)||^2 on sampled rays of one random input view per scene
+        (+ mask_weight x the silhouette error of every object's visible opacity)."""
         z = encoder(batch.images, batch.masks, batch.cameras)
         b, v, h, w, _ = batch.images.shape
         view = torch.randint(v, (b,), device=z.device)
         ar = torch.arange(b, device=z.device)
         cams = batch.cameras[ar, view]
         target = batch.target[ar, view].reshape(b, h * w, 3)
-        idx = self.sample_pixels(batch.masks[ar, view].amax(1), cams)
+        masks = batch.masks[ar, view]  # [B, m, H, W]
+        idx = self.sample_pixels(masks, cams)
         pix = nerf.pixel_centres(h, w, z.device)[idx]  # [B, R, 2]
         origins, dirs = nerf.camera_rays(cams, pix)
-        colour = self.render_rays(z, origins, dirs, perturb=True)
+        colour, alpha = self.render_rays(z, origins, dirs, perturb=True)
         mse = (colour.float() - target.gather(1, idx[..., None].expand(-1, -1, 3))).pow(2).mean()
-        return mse, {"mse": float(mse.detach())}
+        metrics = {"mse": float(mse.detach())}
+        if self.mask_weight <= 0:
+            return mse, metrics
+        if z.shape[1] == masks.shape[1]:
+            truth = masks.flatten(2)
+        else:  # a global latent renders the union
+            truth = masks.amax(1, keepdim=True).flatten(2)
+        truth = truth.gather(2, idx[:, None].expand(-1, truth.shape[1], -1))
+        sil = (alpha - truth).pow(2).mean()
+        metrics["silhouette"] = float(sil.detach())
+        return mse + self.mask_weight * sil, metrics
 
     @torch.no_grad()
     def reconstruct(self, z: Tensor, cameras: Tensor) -> Tensor:
@@ -146,7 +219,7 @@ class NerfDecoder(nn.Module):
         zz = z.repeat_interleave(v, 0)
         per_ray = max(1, self.chunk // max(1, v * b))
         chunks = [
-            self.render_rays(zz, origins[:, i : i + per_ray], dirs[:, i : i + per_ray], False)
+            self.render_rays(zz, origins[:, i : i + per_ray], dirs[:, i : i + per_ray], False)[0]
             for i in range(0, h * w, per_ray)
         ]
         return torch.cat(chunks, 1).reshape(b, v, h, w, 3)

@@ -6,7 +6,11 @@ import torch
 from torch import Tensor, nn
 from torch.nn import functional as F
 
+from nerfrl.models.encoders.convnet import ConvNet
 from nerfrl.models.encoders.resnet import ResNet18
+
+BACKBONES = {"resnet18": ResNet18, "convnet": ConvNet}
+POOLS = ("mean", "flatten")
 
 
 def normalise_cameras(cameras: Tensor, res: tuple[int, int]) -> Tensor:
@@ -47,10 +51,11 @@ def mlp(sizes: list[int]) -> nn.Sequential:
 class ImageEncoder(nn.Module):
     """z_j = h_MLP(mean_i g_MLP(E_CNN(I^i o M^i_j), K^i)) for every object j (global: union mask).
 
-    All objects x views x scenes go through one ResNet-18 call at `enc_res` pixels. BatchNorm by
-    default, as the standard ResNet: with GroupNorm the NeRF loss drove the last stages' features
-    to a constant across scenes (latent std ~1e-6 after one epoch on mug and door) and a linear
-    probe of keypoints fell from 0.87 R^2 (random BatchNorm weights) to ~0.5.
+    All objects x views x scenes go through one CNN call at `enc_res` pixels (0: the data's own
+    resolution). `cnn`: resnet18 (the paper's) or convnet (four strided convolutions, the `cpu`
+    preset's). pool="mean" averages the CNN's last map over space; "flatten" (the authors') keeps
+    it, so where an object sits in the image survives into the feature. BatchNorm by default for
+    the ResNet: with GroupNorm the NeRF loss drove its last stages to a constant across scenes.
     """
 
     def __init__(
@@ -64,17 +69,29 @@ class ImageEncoder(nn.Module):
         use_masks: bool = True,
         hidden: int = 256,
         norm: str = "batch",
+        cnn: str = "resnet18",
+        pool: str = "mean",
     ) -> None:
         super().__init__()
+        if cnn not in BACKBONES:
+            raise ValueError(f"unknown cnn {cnn!r}; valid: {', '.join(BACKBONES)}")
+        if pool not in POOLS:
+            raise ValueError(f"unknown pool {pool!r}; valid: {', '.join(POOLS)}")
         self.res = (int(res[0]), int(res[1]))
         self.compositional = compositional
         self.use_masks = use_masks
-        self.enc_res = enc_res
+        self.size = (enc_res, enc_res) if enc_res > 0 else self.res
         self.views = None if views is None else tuple(int(v) for v in views)
         self.m_lat = objects if compositional else 1
         self.k = latent if compositional else latent * objects
-        self.cnn = ResNet18(norm=norm)
-        self.g = mlp([ResNet18.feature_dim + 12, hidden, hidden])
+        self.pool = pool
+        if cnn == "resnet18":
+            self.cnn: nn.Module = ResNet18(norm=norm, pool="none")
+        else:
+            self.cnn = ConvNet(norm=norm)
+        c, mh, mw = BACKBONES[cnn].map_size(*self.size)
+        feat = c if pool == "mean" else c * mh * mw
+        self.g = mlp([feat + 12, hidden, hidden])
         self.h = mlp([hidden, hidden, self.k])
 
     def forward(self, images: Tensor, masks: Tensor, cameras: Tensor) -> Tensor:
@@ -86,9 +103,10 @@ class ImageEncoder(nn.Module):
         m = select_masks(masks, self.compositional, self.use_masks)
         b, v, mm, h, w = m.shape
         x = (images[:, :, None] * m[..., None]).reshape(b * v * mm, h, w, 3).permute(0, 3, 1, 2)
-        if (h, w) != (self.enc_res, self.enc_res):
-            x = F.interpolate(x, size=(self.enc_res, self.enc_res), mode="area")
-        feats = self.cnn((x - 0.5).contiguous())
+        if (h, w) != self.size:
+            x = F.interpolate(x, size=self.size, mode="area")
+        fmap = self.cnn((x - 0.5).contiguous())
+        feats = fmap.mean((2, 3)) if self.pool == "mean" else fmap.flatten(1)
         feats = feats.reshape(b, v, mm, -1)
         cams = normalise_cameras(cameras, self.res)[:, :, None].expand(b, v, mm, 12)
         per_view = self.g(torch.cat([feats, cams], -1))

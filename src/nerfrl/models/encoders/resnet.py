@@ -10,12 +10,14 @@ from torch.nn.utils.fusion import fuse_conv_bn_eval
 
 def norm_layer(kind: str, channels: int) -> nn.Module:
     """BatchNorm (the standard ResNet) or GroupNorm(32) (same parameters; the output then does
-    not depend on the other images of the batch in training, but see ImageEncoder)."""
+    not depend on the other images of the batch in training, but see ImageEncoder), or none."""
     if kind == "batch":
         return nn.BatchNorm2d(channels)
     if kind == "group":
-        return nn.GroupNorm(32, channels)
-    raise ValueError(f"unknown norm {kind!r}; valid: batch, group")
+        return nn.GroupNorm(min(32, channels), channels)
+    if kind == "none":
+        return nn.Identity()
+    raise ValueError(f"unknown norm {kind!r}; valid: batch, group, none")
 
 
 class Conv(nn.Conv2d):
@@ -89,17 +91,24 @@ class BasicBlock(nn.Module):
 
 
 class ResNet18(nn.Module):
-    """Standard ResNet-18; `classes=None` drops the fc head and returns the 512-d pooled feature.
+    """Standard ResNet-18; `classes=None` drops the fc head and returns the 512-d pooled feature,
+    or with pool="none" the last stage's map (the authors flatten it: where an object sits in the
+    image is kept, not averaged away).
 
-    x: [B, 3, H, W] -> [B, 512] (or [B, classes]).
+    x: [B, 3, H, W] -> [B, 512] (or [B, classes]; or [B, 512, ~H/32, ~W/32]).
     """
 
     feature_dim = 512
 
     def __init__(
-        self, classes: int | None = None, in_channels: int = 3, norm: str = "batch"
+        self,
+        classes: int | None = None,
+        in_channels: int = 3,
+        norm: str = "batch",
+        pool: str = "mean",
     ) -> None:
         super().__init__()
+        self.pool = pool
         self.conv1 = nn.Conv2d(in_channels, 64, 7, 2, 3, bias=False)
         self.bn1 = norm_layer(norm, 64)
         self.maxpool = nn.MaxPool2d(3, 2, 1)
@@ -123,4 +132,13 @@ class ResNet18(nn.Module):
         x = x.contiguous(memory_format=torch.channels_last)
         x = self.maxpool(torch.relu(self.bn1(self.conv1(x)))).contiguous()
         x = self.layer4(self.layer3(self.layer2(self.layer1(x))))
+        if self.pool == "none":
+            return x
         return self.fc(torch.flatten(nn.functional.adaptive_avg_pool2d(x, 1), 1))
+
+    @staticmethod
+    def map_size(h: int, w: int) -> tuple[int, int, int]:
+        """(channels, rows, cols) of layer 4's map for an h x w input (5 x 7 at 150 x 200)."""
+        for k, s, p in ((7, 2, 3), (3, 2, 1), (3, 2, 1), (3, 2, 1), (3, 2, 1)):
+            h, w = (h + 2 * p - k) // s + 1, (w + 2 * p - k) // s + 1
+        return 512, h, w

@@ -1,0 +1,79 @@
+"""Summarise the representation study of experiments/cpu-representation.sh: one markdown row per
+pretrain artifact (its report, and the probes of its freeze on the other-seed dataset), and copy
+its figures (time to quality, reconstructions) into an output folder.
+
+    python experiments/representation_table.py --out docs/results/door PRETRAIN_ID ...
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import shutil
+from pathlib import Path
+
+from nerfrl.models import method_name
+from nerfrl.store import Store, resolve_root
+
+
+def freeze_of(store: Store, pretrain_id: str) -> dict:
+    """probes.json of the newest freeze of `pretrain_id` that scored another dataset."""
+    found: list[tuple[str, Path]] = []
+    for m in store.root.glob("freeze/*/manifest.json"):
+        man = json.loads(m.read_text())
+        if man["inputs"].get("pretrain") == pretrain_id and "probe" in man["inputs"]:
+            found.append((man["created"], m.parent / "probes.json"))
+    return json.loads(max(found)[1].read_text()) if found else {}
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("ids", nargs="+")
+    ap.add_argument("--out", type=Path, required=True)
+    ap.add_argument("--store", type=Path, default=None)
+    args = ap.parse_args()
+    store = Store(resolve_root(args.store))
+    args.out.mkdir(parents=True, exist_ok=True)
+    print(
+        "| encoder | train min | epochs | loss-region PSNR (mean image) | gain | full PSNR (mean) "
+        "| probes on another seed: mlp / knn / linear mean R^2 | per target (mlp) |"
+    )
+    print("| --- | --- | --- | --- | --- | --- | --- | --- |")
+    for ref in args.ids:
+        a = store.get(ref)
+        m, p = a.manifest["metrics"], a.manifest["params"]
+        name = method_name(p["encoder"], p["decoder"]) + (
+            " (untrained)" if p["epochs"] == 0 else ""
+        )
+        f = freeze_of(store, a.id)
+        targets = ", ".join(
+            f"{k[len('other_mlp_') :]} {v:.2f}"
+            for k, v in f.items()
+            if k.startswith("other_mlp_") and not k.endswith("_mean")
+        )
+        psnr = (
+            (
+                f"{m['psnr_region']:.1f} ({m['mean_psnr_region']:.1f}) "
+                f"| {m['psnr_region_gain']:+.1f} "
+                f"| {m['psnr_full']:.1f} ({m['mean_psnr_full']:.1f})"
+            )
+            if "psnr_region" in m
+            else "- | - | -"
+        )
+        probes = " / ".join(
+            f"{f.get(f'other_{k}_r2_mean', float('nan')):.2f}" for k in ("mlp", "knn", "linear")
+        )
+        print(
+            f"| {name} | {m['train_minutes']:.1f} | {m['best_epoch']} of {p['epochs']} | {psnr} "
+            f"| {probes} | {targets} |"
+        )
+        tag = f"{p['decoder']}{'-untrained' if p['epochs'] == 0 else ''}"
+        if (a.path / "quality.png").exists():
+            shutil.copy(a.path / "quality.png", args.out / f"quality_{tag}.png")
+        grids = sorted((a.path / "grids").glob("*.png"))
+        if grids:
+            shutil.copy(grids[-1], args.out / f"recon_{tag}.png")
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,72 @@
+"""Command-line options generated from a stage's Config dataclass: every field is a flag, its
+comment in the dataclass is the help, its type is the parser. The CLI, TOML tables and Config
+then share one set of names and one set of docs."""
+
+from __future__ import annotations
+
+import dataclasses
+import functools
+import inspect
+import re
+from collections.abc import Callable
+from typing import Annotated, Any, get_args, get_origin, get_type_hints
+
+import typer
+
+FIELD_DOC = re.compile(r"^\s+(\w+): [^=]+= .*?#\s*(.+)$")
+
+
+def field_docs(config: type) -> dict[str, str]:
+    """The trailing comment of every `name: type = default  # doc` line of a dataclass."""
+    docs = {}
+    for line in inspect.getsource(config).splitlines():
+        if m := FIELD_DOC.match(line):
+            docs[m.group(1)] = m.group(2).strip()
+    return docs
+
+
+def _option_type(tp: Any) -> Any:
+    """The type Typer parses for a Config field's type (tuples become repeated options)."""
+    if get_origin(tp) is tuple:
+        return list[get_args(tp)[0]] | None  # type: ignore[index]
+    return tp | None
+
+
+def with_config_flags(config: type, skip: tuple[str, ...] = ()) -> Callable[..., Any]:
+    """Decorate a command `fn(..., **overrides)`: every Config field not in `skip` and not
+    already a parameter of fn becomes `--field-name` (default: not given -> None), handed to fn
+    in `overrides` (lists as tuples)."""
+
+    def wrap(fn: Callable[..., Any]) -> Callable[..., Any]:
+        sig = inspect.signature(fn)
+        own = [p for p in sig.parameters.values() if p.kind is not p.VAR_KEYWORD]
+        taken = {p.name for p in own} | set(skip)
+        docs = field_docs(config)
+        hints = get_type_hints(config)
+        extra = []
+        for f in dataclasses.fields(config):
+            if f.name in taken:
+                continue
+            tp = _option_type(hints[f.name])
+            help_ = f"{docs.get(f.name, f.name)} (default: {f.default})"
+            option = typer.Option(help=help_, show_default=False)
+            extra.append(inspect.Parameter(f.name, inspect.Parameter.KEYWORD_ONLY, default=None,
+                                           annotation=Annotated[tp, option]))  # fmt: skip
+        names = {p.name for p in extra}
+
+        @functools.wraps(fn)
+        def command(**kwargs: Any) -> Any:
+            overrides = {k: tuple(v) if isinstance(v, list) else v
+                         for k, v in kwargs.items() if k in names}  # fmt: skip
+            return fn(**{k: v for k, v in kwargs.items() if k not in names}, **overrides)
+
+        hint_of = get_type_hints(fn, include_extras=True)
+        params = [p.replace(annotation=hint_of.get(p.name, p.annotation)) for p in own]
+        kw_first = [p.replace(kind=p.KEYWORD_ONLY) if p.kind is p.POSITIONAL_OR_KEYWORD and
+                    p.default is not p.empty else p for p in params]  # fmt: skip
+        command.__signature__ = sig.replace(parameters=[*kw_first, *extra])  # type: ignore[attr-defined]
+        command.__annotations__ = {p.name: p.annotation for p in [*kw_first, *extra]}
+        del command.__wrapped__
+        return command
+
+    return wrap

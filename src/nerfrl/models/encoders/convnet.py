@@ -1,0 +1,45 @@
+"""A four-layer strided CNN: the `cpu` preset's image backbone, ~10x cheaper than ResNet-18."""
+
+from __future__ import annotations
+
+import torch
+from torch import nn
+
+from nerfrl.models.encoders.resnet import norm_layer
+
+
+def conv_out(size: int, kernel: int, stride: int, pad: int) -> int:
+    """Output length of a convolution along one axis."""
+    return (size + 2 * pad - kernel) // stride + 1
+
+
+class ConvNet(nn.Module):
+    """4x4 stride-2 convolutions (32, 64, 128, 128 channels) with ReLU: a 64x64 view becomes a
+    4x4 map whose cells still say where in the image an object is. `norm`: batch | group | none.
+
+    x: [B, 3, H, W] -> [B, 128, H/16, W/16].
+    """
+
+    channels = (32, 64, 128, 128)
+
+    def __init__(self, norm: str = "none") -> None:
+        super().__init__()
+        layers: list[nn.Module] = []
+        c_in = 3
+        for c in self.channels:
+            layers.append(nn.Conv2d(c_in, c, 4, 2, 1, bias=norm == "none"))
+            if norm != "none":
+                layers.append(norm_layer(norm, c))
+            layers.append(nn.ReLU())
+            c_in = c
+        self.net = nn.Sequential(*layers)
+
+    @classmethod
+    def map_size(cls, h: int, w: int) -> tuple[int, int, int]:
+        """(channels, rows, cols) of the output map for an h x w input."""
+        for _ in cls.channels:
+            h, w = conv_out(h, 4, 2, 1), conv_out(w, 4, 2, 1)
+        return cls.channels[-1], h, w
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        return self.net(x.contiguous(memory_format=torch.channels_last)).contiguous()
