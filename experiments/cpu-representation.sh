@@ -23,5 +23,6 @@ for env in ${@:-door}; do
   for pre in "${ids[@]}"; do
     $NERFRL freeze --from "$pre" --probe-data "$other" > /dev/null
   done
-  "$(dirname "$NERFRL")/python" experiments/representation_table.py --out "docs/results/$env" "${ids[@]}"
+  "$(dirname "$NERFRL")/python" experiments/representation_table.py --out "docs/results/$env" \
+    --probe "$other" "${ids[@]}"
 done

@@ -2,7 +2,7 @@
 pretrain artifact (its report, and the probes of its freeze on the other-seed dataset), and copy
 its figures (time to quality, reconstructions) into an output folder.
 
-    python experiments/representation_table.py --out docs/results/door PRETRAIN_ID ...
+    python experiments/representation_table.py --out docs/results/door --probe ID PRETRAIN_ID ...
 """
 
 from __future__ import annotations
@@ -16,12 +16,12 @@ from nerfrl.models import method_name
 from nerfrl.store import Store, resolve_root
 
 
-def freeze_of(store: Store, pretrain_id: str) -> dict:
-    """probes.json of the newest freeze of `pretrain_id` that scored another dataset."""
+def freeze_of(store: Store, pretrain_id: str, probe_id: str) -> dict:
+    """probes.json of the newest freeze of `pretrain_id` that scored dataset `probe_id`."""
     found: list[tuple[str, Path]] = []
     for m in store.root.glob("freeze/*/manifest.json"):
         man = json.loads(m.read_text())
-        if man["inputs"].get("pretrain") == pretrain_id and "probe" in man["inputs"]:
+        if man["inputs"].get("pretrain") == pretrain_id and man["inputs"].get("probe") == probe_id:
             found.append((man["created"], m.parent / "probes.json"))
     return json.loads(max(found)[1].read_text()) if found else {}
 
@@ -30,12 +30,13 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("ids", nargs="+")
     ap.add_argument("--out", type=Path, required=True)
+    ap.add_argument("--probe", required=True, help="the other-seed collect artifact id")
     ap.add_argument("--store", type=Path, default=None)
     args = ap.parse_args()
     store = Store(resolve_root(args.store))
     args.out.mkdir(parents=True, exist_ok=True)
     print(
-        "| encoder | train min | epochs | loss-region PSNR (mean image) | gain | full PSNR (mean) "
+        "| encoder | train min | epochs run | loss-region PSNR (mean image) | gain | full PSNR (mean) "
         "| probes on another seed: mlp / knn / linear mean R^2 | per target (mlp) |"
     )
     print("| --- | --- | --- | --- | --- | --- | --- | --- |")
@@ -45,7 +46,8 @@ def main() -> None:
         name = method_name(p["encoder"], p["decoder"]) + (
             " (untrained)" if p["epochs"] == 0 else ""
         )
-        f = freeze_of(store, a.id)
+        f = freeze_of(store, a.id, store.get(args.probe).id)
+        ran = json.loads((a.path / "checkpoints" / "index.json").read_text())["last"]
         targets = ", ".join(
             f"{k[len('other_mlp_') :]} {v:.2f}"
             for k, v in f.items()
@@ -64,7 +66,7 @@ def main() -> None:
             f"{f.get(f'other_{k}_r2_mean', float('nan')):.2f}" for k in ("mlp", "knn", "linear")
         )
         print(
-            f"| {name} | {m['train_minutes']:.1f} | {m['best_epoch']} of {p['epochs']} | {psnr} "
+            f"| {name} | {m['train_minutes']:.1f} | {ran} | {psnr} "
             f"| {probes} | {targets} |"
         )
         tag = f"{p['decoder']}{'-untrained' if p['epochs'] == 0 else ''}"

@@ -11,7 +11,9 @@ so the data does not depend on how many worker processes render them.
 from __future__ import annotations
 
 import multiprocessing
+import queue
 import time
+from collections.abc import Iterator
 from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
@@ -59,6 +61,9 @@ PRESETS: dict[str, dict[str, dict[str, Any]]] = {
 }
 
 
+Job = tuple[dict[str, Any], int, int]  # (config as a dict, shard index, samples)
+
+
 def _make_env(cfg: Config):
     from nerfrl.envs import make
 
@@ -66,7 +71,7 @@ def _make_env(cfg: Config):
                 perturbed_views=cfg.perturbed_views).unwrapped
 
 
-def _shard(job: tuple[dict[str, Any], int, int]) -> dict[str, np.ndarray]:
+def _shard(job: Job) -> dict[str, np.ndarray]:
     """Collect `count` samples of shard `index` (runs in a worker process)."""
     import numpy as np
 
@@ -95,13 +100,71 @@ def _shard(job: tuple[dict[str, Any], int, int]) -> dict[str, np.ndarray]:
     return {k: np.stack(x) for k, x in rows.items()}
 
 
-def _jobs(cfg: Config) -> list[tuple[dict[str, Any], int, int]]:
+def _jobs(cfg: Config) -> list[Job]:
     return [(asdict(cfg), i, min(SHARD, cfg.n - start))
             for i, start in enumerate(range(0, cfg.n, SHARD))]
 
 
+def _worker(jobs: list[Job], todo: Any, done: Any) -> None:
+    """A worker process: render the shards whose indices it takes from `todo` into `done`."""
+    import traceback
+
+    while (i := todo.get()) is not None:
+        try:
+            done.put((i, _shard(jobs[i])))
+        except Exception:  # handed to the parent, which raises it
+            done.put((i, traceback.format_exc()))
+
+
+def _shards(jobs: list[Job], workers: int) -> Iterator[tuple[int, dict]]:
+    """(index, shard) in the order they finish. The parent renders shards too while the
+    `workers - 1` spawned processes start up (their imports cost ~0.7 s, which idled the parent
+    and held two workers to 1.2-1.3x one on datasets of a few hundred samples)."""
+    helpers = min(workers, len(jobs)) - 1
+    if helpers < 1:
+        yield from enumerate(map(_shard, jobs))
+        return
+    ctx = multiprocessing.get_context("spawn")
+    todo, done = ctx.Queue(), ctx.Queue()
+    for i in range(len(jobs)):
+        todo.put(i)
+    for _ in range(helpers):
+        todo.put(None)
+    procs = [ctx.Process(target=_worker, args=(jobs, todo, done), daemon=True)
+             for _ in range(helpers)]  # fmt: skip
+    for proc in procs:
+        proc.start()
+    pending = len(jobs)
+    try:
+        while pending:
+            try:
+                i, shard = done.get_nowait()
+            except queue.Empty:  # nothing finished: render the next shard here
+                try:
+                    i = todo.get_nowait()
+                except queue.Empty:
+                    i = None
+                else:
+                    if i is None:
+                        todo.put(None)  # a worker's stop signal: leave it to the worker
+                if i is None:  # every shard is taken: wait for the workers'
+                    i, shard = done.get()
+                else:
+                    shard = _shard(jobs[i])
+            if isinstance(shard, str):
+                raise RuntimeError(f"collect worker failed on shard {i}:\n{shard}")
+            pending -= 1
+            yield i, shard
+    finally:
+        for proc in procs:
+            proc.join(timeout=5)
+            if proc.is_alive():
+                proc.terminate()
+
+
 def run(cfg: Config, inputs: dict[str, Path], out_dir: Path) -> dict[str, float | int | str]:
     """Write out_dir/data.zarr (contract schema); returns throughput and content metrics."""
+    import numpy as np
     import zarr
 
     from nerfrl.envs import ENVS
@@ -113,35 +176,29 @@ def run(cfg: Config, inputs: dict[str, Path], out_dir: Path) -> dict[str, float 
     arrays: dict[str, Any] = {}
     jobs = _jobs(cfg)
     t0 = time.perf_counter()
-    offset, episodes, successes = 0, 0, 0
+    successes = 0
     shapes: set[bytes] = set()
+    episode_of: dict[int, np.ndarray] = {}  # renumbered in shard order once all are in
     with progress_bar(transient=True) as progress:
         task = progress.add_task(f"collect {cfg.env}", total=cfg.n)
-        if cfg.workers == 1 or len(jobs) == 1:
-            results = map(_shard, jobs)
-            pool = None
-        else:
-            pool = multiprocessing.get_context("spawn").Pool(min(cfg.workers, len(jobs)))
-            results = pool.imap(_shard, jobs)
-        try:
-            for shard in results:
-                count = len(shard["step"])
-                shard["episode"] = shard["episode"] + episodes
-                episodes = int(shard["episode"].max()) + 1
-                successes += int(shard.pop("success").sum())
-                shapes.update(row.tobytes() for row in shard["shape_params"])
-                for k, x in shard.items():
-                    if k not in arrays:
-                        arrays[k] = group.create_array(
-                            k, shape=(cfg.n, *x.shape[1:]), dtype=x.dtype,
-                            chunks=(CHUNK, *x.shape[1:]))
-                    arrays[k][offset:offset + count] = x
-                offset += count
-                progress.update(task, advance=count)
-        finally:
-            if pool is not None:
-                pool.close()
-                pool.join()
+        for i, shard in _shards(jobs, cfg.workers):
+            offset = i * SHARD
+            count = len(shard["step"])
+            episode_of[i] = shard.pop("episode")
+            successes += int(shard.pop("success").sum())
+            shapes.update(row.tobytes() for row in shard["shape_params"])
+            for k, x in shard.items():
+                if k not in arrays:
+                    arrays[k] = group.create_array(
+                        k, shape=(cfg.n, *x.shape[1:]), dtype=x.dtype,
+                        chunks=(CHUNK, *x.shape[1:]))
+                arrays[k][offset:offset + count] = x
+            progress.update(task, advance=count)
+    episodes, numbered = 0, []
+    for i in range(len(jobs)):
+        numbered.append(episode_of[i] + episodes)
+        episodes = int(numbered[-1].max()) + 1
+    group.create_array("episode", data=np.concatenate(numbered), chunks=(CHUNK,))
     seconds = time.perf_counter() - t0
     group.attrs.update({
         "env": cfg.env, "objects": list(cls.objects), "views": cfg.views,
