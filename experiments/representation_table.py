@@ -13,6 +13,7 @@ import shutil
 from pathlib import Path
 
 from nerfrl.models import method_name
+from nerfrl.models.train import plot_quality
 from nerfrl.store import Store, resolve_root
 
 
@@ -36,8 +37,9 @@ def main() -> None:
     store = Store(resolve_root(args.store))
     args.out.mkdir(parents=True, exist_ok=True)
     print(
-        "| encoder | train min | epochs run | loss-region PSNR (mean image) | gain | full PSNR (mean) "
-        "| probes on another seed: mlp / knn / linear mean R^2 | per target (mlp) |"
+        "| encoder | train min | epochs run | loss-region PSNR (mean image) | gain "
+        "| full PSNR (mean) | probes on another seed: mlp / knn / linear mean R^2 "
+        "| per target (mlp) |"
     )
     print("| --- | --- | --- | --- | --- | --- | --- | --- |")
     for ref in args.ids:
@@ -70,8 +72,9 @@ def main() -> None:
             f"| {probes} | {targets} |"
         )
         tag = f"{p['decoder']}{'-untrained' if p['epochs'] == 0 else ''}"
-        if (a.path / "quality.png").exists():
-            shutil.copy(a.path / "quality.png", args.out / f"quality_{tag}.png")
+        if (a.path / "report.json").exists():
+            rows = json.loads((a.path / "report.json").read_text())
+            plot_quality(args.out / f"quality_{tag}.png", rows)
         grids = sorted((a.path / "grids").glob("*.png"))
         if grids:
             shutil.copy(grids[-1], args.out / f"recon_{tag}.png")

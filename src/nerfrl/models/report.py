@@ -65,7 +65,10 @@ def reconstruction_report(
 
 
 def r2(pred: np.ndarray, truth: np.ndarray) -> float:
-    """Coefficient of determination of one target (1: exact, 0: as good as its mean)."""
+    """Coefficient of determination of one target (1: exact, 0: as good as its mean); NaN
+    without at least two samples to score."""
+    if len(truth) < 2:
+        return float("nan")
     total = float(((truth - truth.mean()) ** 2).sum())
     return float("nan") if total <= 1e-12 else 1.0 - float(((truth - pred) ** 2).sum()) / total
 

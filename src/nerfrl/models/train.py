@@ -111,7 +111,8 @@ def plot_loss(path: Path, steps: list[int], losses: list[float]) -> None:
 
 
 def plot_quality(path: Path, rows: list[dict[str, float]]) -> None:
-    """Time to quality: PSNR gain over the mean image and mean probe R^2 against training time."""
+    """Time to quality: loss-region PSNR gain over the mean image, and each object's mean MLP
+    probe R^2 (held-out episodes) against training minutes."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -120,14 +121,20 @@ def plot_quality(path: Path, rows: list[dict[str, float]]) -> None:
     minutes = [r["train_minutes"] for r in rows]
     fig, axes = plt.subplots(1, 2, figsize=(9, 3.2))
     if "psnr_region_gain" in rows[0]:
-        axes[0].plot(minutes, [r["psnr_region_gain"] for r in rows], "o-")
+        axes[0].plot(minutes, [r["psnr_region_gain"] for r in rows], "o-", ms=3)
         axes[0].axhline(0, color="grey", lw=0.8, ls="--")
     axes[0].set(xlabel="training minutes", ylabel="loss-region PSNR - mean image (dB)")
-    for key, label in (("knn_r2_mean", "kNN probe"), ("linear_r2_mean", "linear probe")):
-        if key in rows[0]:
-            axes[1].plot(minutes, [r.get(key, float("nan")) for r in rows], "o-", label=label)
-    axes[1].set(xlabel="training minutes", ylabel="mean R^2 (held-out episodes)", ylim=(-0.5, 1))
-    axes[1].legend()
+    probe = "mlp" if any(k.startswith("mlp_") for k in rows[0]) else "linear"
+    objects = sorted({k.split("_")[1] for k in rows[0] if k.startswith(f"{probe}_")} - {"r2"})
+    for obj in objects:
+        keys = [k for k in rows[0] if k.startswith(f"{probe}_{obj}_")]
+        mean = [float(np.mean([max(r[k], -1.0) for k in keys])) for r in rows]
+        names = ", ".join(k.split("_", 2)[2] for k in keys)
+        axes[1].plot(minutes, mean, "o-", ms=3, label=f"{obj} ({names})")
+    axes[1].set(xlabel="training minutes", ylabel=f"{probe} probe R^2, mean per object")
+    axes[1].set_ylim(-1, 1)
+    if objects:
+        axes[1].legend(fontsize=7)
     fig.tight_layout()
     fig.savefig(path, dpi=120)
     plt.close(fig)

@@ -101,7 +101,7 @@ def object_probes(frozen, ds, z, other, fit: int) -> dict[str, float]:  # noqa: 
     def pick(t: dict, idx: np.ndarray) -> dict:
         return {o: {k: v[idx] for k, v in d.items()} for o, d in t.items()}
 
-    sets = {"heldout": (lat[held], pick(targets, held))}
+    sets = {"heldout": (lat[held], pick(targets, held))} if len(held) else {}
     if other is not None and other.state is not None:
         zo = frozen.encode(other.images, other.masks, other.cameras)
         zo = zo.reshape(len(zo), m, -1)
