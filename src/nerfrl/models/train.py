@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import csv
 import json
-import math
 import os
 import sys
 import time
@@ -45,11 +44,6 @@ def set_threads() -> None:
     """Never more threads than the cores this process may run on (nor than already set: on a
     busy shared machine one thread is often faster than two spinning OpenMP workers)."""
     torch.set_num_threads(max(1, min(len(os.sched_getaffinity(0)), torch.get_num_threads())))
-
-
-def psnr(mse: float) -> float:
-    """Peak signal-to-noise ratio of images in [0, 1]."""
-    return float(-10.0 * math.log10(max(mse, 1e-10)))
 
 
 def checkpoint_epochs(wanted: tuple[int, ...], epochs: int) -> list[int]:
