@@ -227,9 +227,9 @@ class Reporter:
         self.target = self._gather(self.batch.target)
         some = train_idx[:2000]
         mean = (ds.images[some] / 255.0 * ds.masks[some].any(2)[..., None]).mean(0)
-        self.mean_image = self._gather(
-            torch.from_numpy(mean).float()[None].expand(b, -1, -1, -1, -1)
-        )
+        mean_image = self._gather(torch.from_numpy(mean).float()[None].expand(b, -1, -1, -1, -1))
+        # the predictors that know nothing score the same at every report
+        self.baselines = self._psnrs("mean_", mean_image) | self._psnrs("black_", 0 * self.target)
         self.fit_idx = rng.choice(train_idx, min(fit, len(train_idx)), replace=False)
         self.test_idx = held
         objects = list(ds.spec.objects)
@@ -265,9 +265,7 @@ class Reporter:
                 b = self.batch
                 z = model.encoder(b.images.to(device), b.masks.to(device), b.cameras.to(device))
                 out |= self._psnrs("", self._render(dec, z, device))
-                out |= self._psnrs("mean_", self.mean_image) | self._psnrs(
-                    "black_", 0 * self.target
-                )
+                out |= self.baselines
                 out["psnr_region_gain"] = out["psnr_region"] - out["mean_psnr_region"]
             if self.targets is not None:
                 out |= self.probes(model.encoder, device)
