@@ -19,7 +19,8 @@ from collections.abc import Callable
 import torch
 from common import report
 
-from nerfrl import nerf
+from nerfrl import stages
+from nerfrl.models import nerf
 from nerfrl.models.decoders.nerf import NerfDecoder
 from nerfrl.models.encoders import FieldEncoder, ImageEncoder
 from nerfrl.models.train import resolve_device, set_threads
@@ -67,7 +68,8 @@ def decoder_rate(device: torch.device, repeats: int) -> tuple[float, int]:
     """Forward+backward GFLOP/s of the NeRF decoder (MLP matmul FLOPs only) and the row count."""
     scenes, objects = 3, 2
     rays, samples = (1024, 100) if device.type == "cuda" else (128, 32)
-    dec = NerfDecoder(64, (64, 64), WORKSPACE, rays=rays, samples=samples).to(device)
+    cfg = stages.load("pretrain").make_config(None, rays=rays, samples=samples)
+    dec = NerfDecoder(64, (64, 64), WORKSPACE, cfg).to(device)
     _, _, cams = observation(scenes, device)
     z = torch.randn(scenes, objects, 64, device=device, requires_grad=True)
     pix = torch.rand(scenes, rays, 2, device=device) * 16 + 24  # towards the workspace centre

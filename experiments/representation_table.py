@@ -12,7 +12,7 @@ import json
 import shutil
 from pathlib import Path
 
-from nerfrl.models import method_name
+from nerfrl.names import method_label
 from nerfrl.models.train import plot_quality
 from nerfrl.store import Store, resolve_root
 
@@ -45,7 +45,7 @@ def main() -> None:
     for ref in args.ids:
         a = store.get(ref)
         m, p = a.manifest["metrics"], a.manifest["params"]
-        name = method_name(p["encoder"], p["decoder"]) + (
+        name = method_label(p["encoder"], p["decoder"]) + (
             " (untrained)" if p["epochs"] == 0 else ""
         )
         f = freeze_of(store, a.id, store.get(args.probe).id)

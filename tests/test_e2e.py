@@ -4,63 +4,83 @@ from __future__ import annotations
 
 import io
 import json
+import os
+import shutil
 import tomllib
 from contextlib import redirect_stderr, redirect_stdout
 from pathlib import Path
 
+import pytest
+import trimesh
 from PIL import Image
 
 from nerfrl.cli import main
 from nerfrl.experiment import Experiment, expand
 from nerfrl.store import Store
+from tests.conftest import PPO, cli, cli_out, run_cli
+
+STAGES = ("collect", "pretrain", "freeze", "render", "ppo", "eval", "compare")
 
 ROOT = Path(__file__).resolve().parents[1]
 
 
-def cli(store: Path, *args: str) -> str:
-    """Run one command; assert it succeeded; return its last stdout line (the artifact id)."""
-    o, e = io.StringIO(), io.StringIO()
-    with redirect_stdout(o), redirect_stderr(e):
-        code = main(["--store", str(store), *args])
-    assert code == 0, e.getvalue()
-    return o.getvalue().strip().splitlines()[-1]
-
-
-def test_every_stage_through_the_cli(tmp_path: Path) -> None:
-    store = tmp_path / "store"
-    store.mkdir()
-    data = cli(store, "collect", "push", "--n", "12", "--res", "24", "--workers", "1")
-    assert cli(store, "collect", "push", "--n", "12", "--res", "24", "--workers", "2") == data
-    pre = cli(
-        store, "pretrain", "--encoder", "image", "--decoder", "comp-nerf", "--data", data[:8],
-        "--epochs", "1", "--rays", "16", "--samples", "8", "--device", "cpu",
-    )
-    frozen = cli(store, "freeze", "--from", pre[:8], "--checkpoint", "last")
-    rendered = cli(store, "render", pre[:8], "--sample", "0", "--no-orbit")
-    policy = cli(
-        store, "ppo", "--encoder", frozen[:8], "--steps", "128", "--eval-every", "64",
-        "--eval-episodes", "1", "--n-envs", "1",
-    )
-    evaluated = cli(store, "eval", "--policy", policy[:8], "--episodes", "2", "--video", "1")
-    state = cli(store, "ppo", "--state", "keypoints", "--env", "push", "--steps", "128",
-                "--eval-every", "64", "--eval-episodes", "1", "--n-envs", "1")
-    compared = cli(store, "compare", policy[:8], state[:8])
-    s = Store(store)
-    for stage, id in [("collect", data), ("pretrain", pre), ("freeze", frozen),
-                      ("render", rendered), ("ppo", policy), ("eval", evaluated),
-                      ("compare", compared)]:
-        a = s.find(stage, id)
+@pytest.mark.slow
+def test_every_stage_through_the_cli(chain: dict[str, str]) -> None:
+    s = Store(Path(chain["store"]))
+    for stage in STAGES:
+        a = s.find(stage, chain[stage])
         assert a is not None, stage
         assert s.verify(a) == []
-    assert s.find("ppo", policy).manifest["inputs"] == {"encoder": frozen}
-    assert s.find("freeze", frozen).manifest["env"] == "push"
-    assert list(s.find("compare", compared).path.glob("*.png"))
-    gifs = list(s.find("eval", evaluated).path.glob("videos/*.gif"))
+    assert s.find("ppo", chain["ppo"]).manifest["inputs"] == {"encoder": chain["freeze"]}
+    assert s.find("freeze", chain["freeze"]).manifest["env"] == "push"
+    assert list(s.find("compare", chain["compare"]).path.glob("*.png"))
+    meshed = s.find("render", chain["mesh"])
+    listing = json.loads((meshed.path / "meshes" / "meshes.json").read_text())
+    assert set(listing["meshes"]) == {"box", "pusher", "composed"}
+    for name, m in listing["meshes"].items():  # what was extracted loads back; empty says why
+        assert m["files"] or "no surface" in m["note"], name
+        for f in m["files"]:
+            assert len(trimesh.load(meshed.path / "meshes" / f, force="mesh").faces) == m["faces"]
+    geometry = json.loads((meshed.path / "geometry.json").read_text())
+    assert len(geometry["samples"]) == 2 and 0 <= geometry["iou_mean"] <= 1
+    assert (meshed.path / "mesh.png").is_file()
+    gifs = list(s.find("eval", chain["eval"]).path.glob("videos/*.gif"))
     assert gifs
     with Image.open(gifs[0]) as gif:  # 4 views side by side, above the NeRF reconstruction
         assert gif.size == (4 * 24, 2 * 24)
 
 
+@pytest.mark.slow
+def test_a_moved_or_copied_store_keeps_working_with_the_same_ids(
+    chain: dict[str, str], tmp_path: Path
+) -> None:
+    """Artifacts name their inputs by id only: no path of the machine inside any file."""
+    root = Path(chain["store"])
+    for f in root.rglob("*"):
+        if f.is_file() and f.suffix in (".json", ".csv", ".md", ".txt"):
+            assert str(root.parent) not in f.read_text(), f
+    moved, copied = tmp_path / "moved", tmp_path / "elsewhere" / "copy"
+    shutil.copytree(root, moved)
+    shutil.copytree(root, copied)
+    for store in (moved, copied):
+        assert cli(store, "verify").endswith(f"{len(Store(store).artifacts())} artifacts verified")
+        assert "collect " + chain["collect"][:12] in cli_out(store, "show", chain["eval"][:8])
+        assert cli(store, "freeze", "--from", chain["pretrain"][:8], "--checkpoint", "last") \
+            == chain["freeze"]
+        assert cli(store, "render", chain["pretrain"][:8], "--sample", "0", "--no-orbit") \
+            == chain["render"]
+        assert cli(store, "ppo", "--encoder", chain["freeze"][:8], *PPO) == chain["ppo"]
+        assert cli(store, "eval", "--policy", chain["ppo"][:8], "--episodes", "2",
+                   "--video", "1") == chain["eval"]
+        assert cli(store, "compare", chain["ppo"][:8], chain["state"][:8]) == chain["compare"]
+        # new work in the moved store follows its lineage there: other options, new artifacts
+        assert cli(store, "render", chain["pretrain"][:8], "--sample", "1", "--no-orbit") \
+            != chain["render"]
+        assert cli(store, "eval", "--policy", chain["ppo"][:8], "--episodes", "1") \
+            != chain["eval"]
+
+
+@pytest.mark.slow
 def test_demo_at_an_even_smaller_size_runs_end_to_end_and_then_reuses(tmp_path: Path) -> None:
     raw = tomllib.loads((ROOT / "experiments" / "demo.toml").read_text())
     raw["seeds"] = [0]
@@ -93,3 +113,24 @@ def test_demo_at_an_even_smaller_size_runs_end_to_end_and_then_reuses(tmp_path: 
     with redirect_stdout(o), redirect_stderr(e):
         assert main(["--store", str(store), "run", str(path)]) == 0
     assert {a.id: a.manifest["created"] for a in s.artifacts()} == before
+
+
+@pytest.mark.slow
+def test_ppo_takes_a_pretrain_artifact_and_freezes_it_through_the_store(
+    chain: dict[str, str], tmp_path: Path
+) -> None:
+    """The sequence collect, pretrain, ppo, compare works as typed: no `nerfrl freeze` needed."""
+    store = tmp_path / "store"
+    shutil.copytree(chain["store"], store)
+    pre = Store(store).find("pretrain", chain["pretrain"])
+    os.utime(pre.path / "manifest.json")  # the newest encoder-ish artifact is now the pretrain
+    code, out, err = run_cli(store, "ppo", *PPO, "--seed", "3")
+    assert code == 0, err
+    assert f"using pretrain {pre.short}" in err and "froze pretrain" in err
+    policy = Store(store).find("ppo", out.strip().splitlines()[-1])
+    frozen = Store(store).find_id(policy.manifest["inputs"]["encoder"])
+    assert frozen.stage == "freeze" and frozen.manifest["inputs"]["pretrain"] == pre.id
+    assert frozen.manifest["params"]["checkpoint"] == "best"
+    again = cli(store, "ppo", "--encoder", pre.id[:8], *PPO, "--seed", "3")  # reused, frozen once
+    assert again == policy.id and len(Store(store).artifacts("freeze")) == 2
+    assert cli(store, "compare")

@@ -61,7 +61,7 @@ def test_plan_shares_dataset_and_encoders_and_ids_are_stable() -> None:
     by_stage: dict[str, list] = {}
     for n in plan.nodes:
         by_stage.setdefault(n.stage, []).append(n)
-    learned = [m for m in exp.methods if isinstance(experiment.METHODS[m], tuple)]
+    learned = [m for m in exp.methods if experiment.METHODS[m].state is None]
     assert len(by_stage["collect"]) == 1  # one dataset per environment for all methods
     assert len(by_stage["pretrain"]) == len(learned)  # one encoder per method ...
     assert len(by_stage["freeze"]) == len(learned)
@@ -126,6 +126,7 @@ def test_dry_run_runs_nothing(tmp_path: Path) -> None:
     assert Store(store).artifacts() == []
 
 
+@pytest.mark.slow
 def test_resume_after_kill_reuses_finished_and_recomputes_half_done(tmp_path: Path) -> None:
     store = tmp_path / "store"
     store.mkdir()
@@ -147,9 +148,11 @@ def test_resume_after_kill_reuses_finished_and_recomputes_half_done(tmp_path: Pa
     plan = expand(Experiment.load(path))
     final = {a.id for a in Store(store).artifacts()}
     assert {n.id for n in plan.nodes} <= final and first <= final
-    assert Store(store).leftovers() == [] or cli(store, "gc")[0] == 0
+    assert cli(store, "gc")[0] == 0  # clears the killed run's half-done work
+    assert Store(store).leftovers() == []
 
 
+@pytest.mark.slow
 def test_local_jobs_and_ray_executors_give_identical_artifacts(tmp_path: Path) -> None:
     pytest.importorskip("ray")
     path = _write(tmp_path, STATE_ONLY)

@@ -1,16 +1,17 @@
-"""Generated options: every pretrain Config field is a flag with its doc, parsed by its type."""
+"""Generated options: every stage's Config field is a flag with its doc, parsed by its type."""
 
 from __future__ import annotations
 
 import dataclasses
 from dataclasses import dataclass
 
+import pytest
 import typer
 from typer.testing import CliRunner
 
+from nerfrl import stages
 from nerfrl.cli import app
 from nerfrl.flags import field_docs, with_config_flags
-from nerfrl.stages.pretrain import Config
 
 
 @dataclass(frozen=True)
@@ -24,12 +25,21 @@ class Demo:
     device: str = "cpu"  # where
 
 
-def test_every_pretrain_field_is_a_documented_flag() -> None:
-    text = CliRunner().invoke(app, ["pretrain", "--help"], env={"COLUMNS": "200"}).output
-    docs = field_docs(Config)
-    for f in dataclasses.fields(Config):
-        assert f"--{f.name.replace('_', '-')}" in text, f.name
-        assert f.name in docs, f"{f.name} has no doc comment"
+# fields a command takes from elsewhere: collect's env is its argument, ppo's env, views, res and
+# single shape come from its encoder (or --env / --single-shape for state runs)
+FROM_ELSEWHERE = {"collect": {"env"}, "ppo": {"views", "res"}}
+
+
+@pytest.mark.parametrize("name", list(stages.STAGES))
+def test_every_field_of_every_stage_is_a_documented_flag(name: str) -> None:
+    config = stages.load(name).config
+    text = CliRunner().invoke(app, [name, "--help"], env={"COLUMNS": "200"}).output
+    docs = field_docs(config)
+    assert "--preset" in text
+    for f in dataclasses.fields(config):
+        assert f.name in docs, f"{name}: {f.name} has no doc"
+        if f.name not in FROM_ELSEWHERE.get(name, set()):
+            assert f"--{f.name.replace('_', '-')}" in text, f"{name}: {f.name}"
 
 
 def test_generated_flags_parse_types_and_pass_only_what_was_given() -> None:

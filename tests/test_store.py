@@ -78,7 +78,7 @@ def test_id_is_stable_across_processes() -> None:
         env={**os.environ, "PYTHONHASHSEED": "123"},
     ).stdout.strip()
     assert here == there
-    assert len(here) == 64 and int(here, 16) >= 0
+    assert len(here) == 64 and set(here) <= set("0123456789abcdef")
 
 
 @pytest.mark.parametrize(
@@ -158,6 +158,7 @@ def test_failed_stage_leaves_nothing(store: Store) -> None:
     assert list(store.tmp.iterdir()) == []
 
 
+@pytest.mark.slow
 def test_sigkill_midway_leaves_no_complete_artifact_and_rerun_succeeds(store: Store) -> None:
     proc = _spawn(store.root, n=200, delay=0.02)
     deadline = time.time() + 30
@@ -186,6 +187,7 @@ def test_sigkill_midway_leaves_no_complete_artifact_and_rerun_succeeds(store: St
     assert a.id == artifact_id_ and store.verify(a) == []
 
 
+@pytest.mark.slow
 def test_two_concurrent_processes_compute_once(store: Store, tmp_path: Path) -> None:
     calls = tmp_path / "concurrent_calls.txt"
     procs = [_spawn(store.root, n=20, delay=0.02, calls=calls) for _ in range(2)]

@@ -20,9 +20,9 @@ from rich.table import Table
 from rich.tree import Tree
 
 from nerfrl import stages
+from nerfrl.errors import UserError
 from nerfrl.flags import with_config_flags
 from nerfrl.stages import ConfigError, Stage
-from nerfrl.stages.pretrain import Config as PretrainConfig
 from nerfrl.store import Artifact, Store, StoreError, dir_size, resolve_root
 
 app = typer.Typer(
@@ -111,42 +111,34 @@ def _fmt(v: Any) -> str:
 
 
 JsonOpt = Annotated[bool, typer.Option("--json", help="Print the manifest instead of the id.")]
-PresetOpt = Annotated[str, typer.Option(help="Parameter preset: tiny (CPU, minutes) or paper.")]
+PRESET_HELP = "{stage} preset: tiny (minutes), cpu (learns on a 2-core CPU) or paper."
+
+
+def stage_config(name: str) -> type:
+    """The Config dataclass of a stage (its fields become the command's flags)."""
+    return stages.load(name).config
+
+
 DeviceOpt = Annotated[str, typer.Option(help="auto, cpu or cuda.")]
-SeedOpt = Annotated[int | None, typer.Option(help="Random seed.")]
 
 
 @app.command()
+@with_config_flags(stage_config("collect"), skip=("env",))
 def collect(
     env: Annotated[str, typer.Argument(help="Environment: mug, push or door.")],
-    views: Annotated[int | None, typer.Option(help="Camera views.")] = None,
-    res: Annotated[int | None, typer.Option(help="Image resolution (square).")] = None,
-    n: Annotated[int | None, typer.Option(help="Samples to collect.")] = None,
-    seed: SeedOpt = None,
-    single_shape: Annotated[bool, typer.Option(help="One fixed shape per env.")] = False,
-    perturbed_views: Annotated[bool, typer.Option(help="Add V perturbed views.")] = False,
-    workers: Annotated[int | None, typer.Option(help="Worker processes.")] = None,
-    preset: PresetOpt = "tiny",
+    preset: Annotated[str, typer.Option(help=PRESET_HELP.format(stage="collect"))] = "tiny",
     as_json: JsonOpt = False,
+    **overrides: Any,
 ) -> None:
-    """Render an offline multi-view dataset (images, masks, cameras) of ENV."""
+    """Render an offline multi-view dataset (images, masks, cameras) of ENV; every field of the
+    collect config is a flag, `--preset` fills the rest."""
     stage = stages.load("collect")
-    cfg = stage.make_config(
-        preset,
-        env=env,
-        views=views,
-        res=res,
-        n=n,
-        seed=seed,
-        workers=workers,
-        single_shape=single_shape or None,
-        perturbed_views=perturbed_views or None,
-    )
+    cfg = stage.make_config(preset, env=env, **overrides)
     _run(stage, cfg, {}, as_json)
 
 
 @app.command()
-@with_config_flags(PretrainConfig, skip=("device",))
+@with_config_flags(stage_config("pretrain"), skip=("device",))
 def pretrain(
     data: Annotated[str | None, typer.Option(help="collect artifact id [default: newest].")] = None,
     env: Annotated[str | None, typer.Option(help="Pick the newest dataset of this env.")] = None,
@@ -168,22 +160,24 @@ def pretrain(
 
 
 @app.command()
+@with_config_flags(stage_config("freeze"), skip=("device",))
 def freeze(
     from_: Annotated[
         str | None, typer.Option("--from", help="pretrain artifact id [default: newest].")
     ] = None,
-    checkpoint: Annotated[str | None, typer.Option(help="best, last or an epoch.")] = None,
     env: Annotated[str | None, typer.Option(help="Pick the newest pretrain of this env.")] = None,
     probe_data: Annotated[
         str | None,
         typer.Option(help="collect artifact (another seed) the per-object probes also score."),
     ] = None,
+    preset: Annotated[str, typer.Option(help=PRESET_HELP.format(stage="freeze"))] = "tiny",
     device: DeviceOpt = "auto",
     as_json: JsonOpt = False,
+    **overrides: Any,
 ) -> None:
     """Freeze a trained encoder for RL (eval-mode weights + latent statistics + probes)."""
     stage = stages.load("freeze")
-    cfg = stage.make_config(None, checkpoint=checkpoint, device=device)
+    cfg = stage.make_config(preset, device=device, **overrides)
     store = _store()
     inputs = {"pretrain": _resolve_input(store, "from", "pretrain", from_, env)}
     if probe_data is not None:
@@ -192,21 +186,17 @@ def freeze(
 
 
 @app.command()
+@with_config_flags(stage_config("render"), skip=("device",))
 def render(
     id: Annotated[str, typer.Argument(help="pretrain artifact id (a NeRF decoder).")],
-    sample: Annotated[int | None, typer.Option(help="Dataset sample index.")] = None,
-    views: Annotated[
-        list[int] | None, typer.Option("--views", help="Input views to render [default: all].")
-    ] = None,
-    orbit: Annotated[bool, typer.Option(help="Also render an orbit GIF.")] = True,
+    preset: Annotated[str, typer.Option(help=PRESET_HELP.format(stage="render"))] = "tiny",
     device: DeviceOpt = "auto",
     as_json: JsonOpt = False,
+    **overrides: Any,
 ) -> None:
     """Render what a NeRF latent knows: input views, novel views, each object alone."""
     stage = stages.load("render")
-    cfg = stage.make_config(
-        None, sample=sample, views=tuple(views) if views else None, orbit=orbit, device=device
-    )
+    cfg = stage.make_config(preset, device=device, **overrides)
     store = _store()
     inputs = {"pretrain": _resolve_input(store, "id", "pretrain", id)}
     a = _run(stage, cfg, inputs, as_json)
@@ -214,26 +204,30 @@ def render(
 
 
 @app.command()
+@with_config_flags(stage_config("ppo"),
+                   skip=("device", "env", "state", "views", "res", "single_shape"))  # fmt: skip
 def ppo(
-    encoder: Annotated[str | None, typer.Option(help="freeze artifact id.")] = None,
+    encoder: Annotated[
+        str | None,
+        typer.Option(help="freeze or pretrain (frozen at its best) artifact id [default: newest]."),
+    ] = None,
     state_kind: Annotated[
         str | None,
         typer.Option("--state", help="keypoints, pose or random instead of an encoder."),
     ] = None,
     env: Annotated[str | None, typer.Option(help="mug, push or door.")] = None,
-    steps: Annotated[int | None, typer.Option(help="Environment steps.")] = None,
-    seed: SeedOpt = None,
-    n_envs: Annotated[int | None, typer.Option(help="Parallel environments.")] = None,
-    eval_every: Annotated[int | None, typer.Option(help="Steps between evaluations.")] = None,
-    eval_episodes: Annotated[int | None, typer.Option(help="Rollouts per evaluation.")] = None,
     single_shape: Annotated[
         bool, typer.Option(help="State runs: the single-shape env (encoder runs: from its data).")
     ] = False,
-    preset: PresetOpt = "tiny",
+    preset: Annotated[
+        str, typer.Option(help="Parameter preset: tiny (minutes), cpu (300k steps) or paper.")
+    ] = "tiny",
     device: DeviceOpt = "auto",
     as_json: JsonOpt = False,
+    **overrides: Any,
 ) -> None:
-    """Train PPO on frozen latents (or on expert keypoints / pose state)."""
+    """Train PPO on frozen latents (or on expert keypoints / pose state); every field of the
+    ppo config is a flag, `--preset` fills the rest."""
     if single_shape and state_kind is None:
         raise ConfigError("--single-shape is for --state runs; an encoder run uses its data's")
     stage = stages.load("ppo")
@@ -241,7 +235,7 @@ def ppo(
     inputs: dict[str, Artifact] = {}
     spec: dict[str, Any] = {}
     if state_kind is None:
-        enc = _resolve_input(store, "encoder", "freeze", encoder, env)
+        enc = _frozen_encoder(store, encoder, env, device)
         inputs["encoder"] = enc
         spec = _encoder_spec(enc)
         if env is not None and spec.get("env") not in (None, env):
@@ -252,26 +246,43 @@ def ppo(
     if single_shape:
         spec["single_shape"] = True
     cfg = stage.make_config(
-        preset,
-        env=env,
-        state=state_kind,
-        steps=steps,
-        seed=seed,
-        n_envs=n_envs,
-        eval_every=eval_every,
-        eval_episodes=eval_episodes,
-        device=device,
+        preset, env=env, state=state_kind, device=device, **overrides,
         **{k: spec[k] for k in ("views", "res", "single_shape") if k in spec},
-    )
+    )  # fmt: skip
     _run(stage, cfg, inputs, as_json)
+
+
+def _frozen_encoder(store: Store, ref: str | None, env: str | None, device: str) -> Artifact:
+    """--encoder as a freeze artifact: a pretrain artifact (the given one, or the newest of
+    either stage) is frozen at its best checkpoint first, through the store (so only once)."""
+    if ref is not None:
+        a = store.get(ref)
+        if a.stage not in ("freeze", "pretrain"):
+            raise StoreError(f"--encoder {ref} is a {a.stage} artifact; expected a freeze or "
+                             "pretrain one")  # fmt: skip
+    else:
+        where = (lambda a: a.manifest.get("env") == env) if env else None
+        found = [x for x in (store.newest("freeze", where), store.newest("pretrain", where)) if x]
+        if not found:
+            raise StoreError(f"no freeze or pretrain artifact{f' for env {env!r}' if env else ''} "
+                             f"in {store.root}: run `nerfrl pretrain`")  # fmt: skip
+        a = max(found, key=lambda x: (x.path / "manifest.json").stat().st_mtime)
+        _say(f"using {a.stage} {a.short} (newest{' for ' + env if env else ''}) as --encoder")
+    if a.stage == "pretrain":
+        stage = stages.load("freeze")
+        frozen = stage.run(store, stage.make_config("tiny", device=device), {"pretrain": a})
+        _say(f"froze pretrain {a.short} at its best checkpoint: freeze {frozen.artifact.short}")
+        a = frozen.artifact
+    return a
 
 
 def _encoder_spec(a: Artifact) -> dict[str, Any]:
     """The input spec a frozen encoder expects (env, views, res, ...), read from its payload."""
-    p = a.path / "encoder.json"
+    from nerfrl.models.records import EncoderInfo
+
     try:
-        spec = json.loads(p.read_text()).get("spec", {})
-    except (OSError, json.JSONDecodeError) as e:
+        spec = dict(EncoderInfo.read(a.path).spec)
+    except (OSError, json.JSONDecodeError, TypeError) as e:
         raise StoreError(f"frozen encoder {a.short} has no readable encoder.json ({e})") from e
     if isinstance(spec.get("res"), list):
         spec["res"] = spec["res"][0]
@@ -279,42 +290,36 @@ def _encoder_spec(a: Artifact) -> dict[str, Any]:
 
 
 @app.command("eval")
+@with_config_flags(stage_config("eval"), skip=("device",))
 def eval_(
     policy: Annotated[str | None, typer.Option(help="ppo artifact id [default: newest].")] = None,
-    episodes: Annotated[int | None, typer.Option(help="Test rollouts.")] = None,
-    checkpoint: Annotated[str | None, typer.Option(help="best, last or a step.")] = None,
-    mask_perturb: Annotated[str | None, typer.Option(help="none, low or high.")] = None,
-    video: Annotated[int | None, typer.Option(help="Rollouts to save as GIF.")] = None,
-    seed: SeedOpt = None,
+    preset: Annotated[str, typer.Option(help=PRESET_HELP.format(stage="eval"))] = "tiny",
     device: DeviceOpt = "auto",
     as_json: JsonOpt = False,
+    **overrides: Any,
 ) -> None:
     """Evaluate a policy: success rate with a confidence interval, optional GIFs."""
     stage = stages.load("eval")
-    cfg = stage.make_config(
-        None,
-        episodes=episodes,
-        checkpoint=checkpoint,
-        mask_perturb=mask_perturb,
-        video=video,
-        seed=seed,
-        device=device,
-    )
+    cfg = stage.make_config(preset, device=device, **overrides)
     store = _store()
     inputs = {"policy": _resolve_input(store, "policy", "ppo", policy)}
     _run(stage, cfg, inputs, as_json)
 
 
 @app.command()
+@with_config_flags(stage_config("compare"))
 def compare(
     ids: Annotated[
         list[str] | None, typer.Argument(help="ppo artifact ids [default: all].")
     ] = None,
     out_dir: Annotated[Path | None, typer.Option("--out", help="Also copy plots here.")] = None,
+    preset: Annotated[str, typer.Option(help=PRESET_HELP.format(stage="compare"))] = "tiny",
     as_json: JsonOpt = False,
+    **overrides: Any,
 ) -> None:
     """Learning curves of several ppo runs grouped by method, with IQM tables."""
     stage = stages.load("compare")
+    cfg = stage.make_config(preset, **overrides)
     store = _store()
     runs = [store.get(i) for i in ids] if ids else store.artifacts("ppo")
     if not runs:
@@ -323,7 +328,6 @@ def compare(
     if bad:
         raise StoreError(f"{bad[0].short} is a {bad[0].stage} artifact; compare takes ppo runs")
     runs = sorted(set(runs), key=lambda a: a.id)
-    cfg = stage.make_config(None)
     a = _run(stage, cfg, {f"runs.{i}": r for i, r in enumerate(runs)}, as_json)
     if out_dir is not None:
         out_dir.mkdir(parents=True, exist_ok=True)
@@ -342,9 +346,10 @@ def run_experiment(
     address: Annotated[str | None, typer.Option(help="Ray cluster address.")] = None,
 ) -> None:
     """Run an experiment file: plan the stage graph, compute only what the store lacks."""
-    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
+    from rich.progress import BarColumn, MofNCompleteColumn, TextColumn, TimeElapsedColumn
 
     from nerfrl import experiment
+    from nerfrl.progress import progress_bar
 
     if executor not in ("local", "ray"):
         raise ConfigError(f"unknown executor {executor!r}; valid: local, ray")
@@ -374,7 +379,7 @@ def run_experiment(
         MofNCompleteColumn(),
         TimeElapsedColumn(),
     )
-    with Progress(*columns, console=err, disable=state.quiet) as bar:
+    with progress_bar(*columns, disable=state.quiet) as bar:
         task = bar.add_task(exp.name, total=len(plan.nodes))
 
         def on_done(node: experiment.Node, reused: bool) -> None:
@@ -533,7 +538,7 @@ def main(argv: list[str] | None = None) -> int:
         app(args=argv, prog_name="nerfrl")
     except SystemExit as e:  # typer exits with the command's code (2 for usage errors)
         return e.code if isinstance(e.code, int) else int(e.code is not None)
-    except (StoreError, ValueError) as e:
+    except UserError as e:
         if debug:
             raise
         err.print(f"error: {e}", markup=False)

@@ -19,23 +19,10 @@ from pathlib import Path
 from typing import Any
 
 from nerfrl import stages
+from nerfrl.names import ENV_NAMES, METHODS
 from nerfrl.stages import ConfigError, split_params
 from nerfrl.store import Store, artifact_id
 
-# Paper method name -> (encoder, decoder) for learned representations, or a state kind.
-METHODS: dict[str, tuple[str, str] | str] = {
-    "comp+field": ("field", "comp-nerf"),
-    "comp+image": ("image", "comp-nerf"),
-    "global+image": ("image", "global-nerf"),
-    "conv-c": ("image", "comp-conv"),
-    "conv-g": ("image", "global-conv"),
-    "curl": ("image", "curl"),
-    "multi-curl": ("field", "multi-curl"),
-    "keypoints": "keypoints",
-    "pose": "pose",
-    "random": "random",
-}
-ENV_NAMES = ("mug", "push", "door")
 STAGE_SECTIONS = ("collect", "pretrain", "freeze", "ppo", "eval")
 
 
@@ -140,15 +127,15 @@ def expand(exp: Experiment) -> Plan:
 
     compares: dict[str, Node] = {}
     for env in exp.envs:
-        learned = [m for m in exp.methods if isinstance(METHODS[m], tuple)]
-        states = [m for m in exp.methods if isinstance(METHODS[m], str)]
+        learned = [m for m in exp.methods if METHODS[m].state is None]
+        states = [m for m in exp.methods if METHODS[m].state is not None]
         single = "pose" in states or bool(exp.overrides.get("collect", {}).get("single_shape"))
         runs: list[Node] = []
         if learned:
             data = add("collect", env, env=env, perturbed_views="multi-curl" in learned or None)
             views, res = data.cfg.views, data.cfg.res
             for m in learned:
-                encoder, decoder = METHODS[m]
+                encoder, decoder = METHODS[m].encoder, METHODS[m].decoder
                 pre = add(
                     "pretrain", f"{env} {m}", {"data": data}, encoder=encoder, decoder=decoder
                 )
@@ -174,7 +161,7 @@ def expand(exp: Experiment) -> Plan:
                         "ppo",
                         f"{env} {m} seed {seed}",
                         env=env,
-                        state=m,
+                        state=METHODS[m].state,
                         seed=seed,
                         single_shape=single or m == "pose" or None,
                     )

@@ -4,6 +4,7 @@ then share one set of names and one set of docs."""
 
 from __future__ import annotations
 
+import ast
 import dataclasses
 import functools
 import inspect
@@ -17,11 +18,21 @@ FIELD_DOC = re.compile(r"^\s+(\w+): [^=]+= .*?#\s*(.+)$")
 
 
 def field_docs(config: type) -> dict[str, str]:
-    """The trailing comment of every `name: type = default  # doc` line of a dataclass."""
+    """Each field's doc: the trailing comment of `name: type = default  # doc`, or the string
+    right below the field (an attribute docstring), first sentence only."""
+    source = inspect.getsource(config)
     docs = {}
-    for line in inspect.getsource(config).splitlines():
+    for line in source.splitlines():
         if m := FIELD_DOC.match(line):
             docs[m.group(1)] = m.group(2).strip()
+    body = ast.parse(inspect.cleandoc("\n" + source)).body[0]
+    assert isinstance(body, ast.ClassDef)
+    for field, after in zip(body.body, body.body[1:], strict=False):
+        if (isinstance(field, ast.AnnAssign) and isinstance(field.target, ast.Name)
+                and isinstance(after, ast.Expr) and isinstance(after.value, ast.Constant)
+                and isinstance(after.value.value, str)):  # fmt: skip
+            text = " ".join(after.value.value.split())
+            docs.setdefault(field.target.id, text.split(". ")[0].rstrip("."))
     return docs
 
 

@@ -8,20 +8,10 @@ from pathlib import Path
 
 import numpy as np
 
-PAPER_COLOURS: dict[str, tuple[int, int, int]] = {
-    "NeRF-RL comp.+field": (255, 43, 10),
-    "NeRF-RL comp.+image": (36, 168, 87),
-    "NeRF-RL global+image": (8, 75, 131),
-    "Conv. Autoencoder, c": (14, 149, 148),
-    "Conv. Autoencoder, g": (176, 176, 176),
-    "CURL": (114, 61, 70),
-    "Multi-CURL": (96, 153, 45),
-    "Keypoints": (243, 167, 18),
-    "Pose": (148, 103, 189),
-    "Random": (0, 0, 0),
-}
-"""Method name (nerfrl.models.PAPER_NAMES, plus the state baselines) -> RGB of the paper's
-legends; Pose and Random are ours, not in the paper."""
+from nerfrl.names import METHODS
+
+PAPER_COLOURS: dict[str, tuple[int, int, int]] = {m.label: m.colour for m in METHODS.values()}
+"""Method label -> RGB of the paper's legends (nerfrl.names.METHODS)."""
 _SPARE = [(227, 119, 194), (140, 86, 75), (188, 189, 34), (23, 190, 207)]
 
 

@@ -31,6 +31,8 @@ from importlib import metadata
 from pathlib import Path
 from typing import Any
 
+from nerfrl.errors import UserError
+
 STORE_ENV = "NERFRL_STORE"
 DEFAULT_ROOT = Path("artifacts")
 MANIFEST = "manifest.json"
@@ -38,7 +40,7 @@ MIN_PREFIX = 6
 _HEX = set("0123456789abcdef")
 
 
-class StoreError(Exception):
+class StoreError(UserError):
     """A problem the user can fix (bad id, missing store, corrupt manifest): exit code 2."""
 
 
@@ -53,6 +55,12 @@ def artifact_id(
     """sha256 hex of the stage, its code version, its parameters and its inputs' ids."""
     key = {"stage": stage, "version": version, "params": dict(params), "inputs": dict(inputs)}
     return hashlib.sha256(canonical_json(key).encode()).hexdigest()
+
+
+def portable_argv(argv: list[str]) -> list[str]:
+    """The command line with absolute paths cut to their last part: an artifact names no
+    place on the machine that built it."""
+    return [Path(a).name if os.path.isabs(a) else a for a in argv]
 
 
 def file_sha256(path: Path) -> str:
@@ -189,6 +197,29 @@ class Store:
         candidates = [a for a in self.artifacts(stage) if where is None or where(a)]
         return candidates[-1] if candidates else None
 
+    def find_id(self, id: str) -> Artifact | None:
+        """The complete artifact with this full id, whatever its stage."""
+        if not self.root.is_dir():
+            return None
+        for d in sorted(self.root.iterdir()):
+            if d.is_dir() and not d.name.startswith(".") and (a := self.find(d.name, id)):
+                return a
+        return None
+
+    def lineage(self, artifact: Artifact) -> dict[str, Artifact]:
+        """Every upstream artifact, named by its path of input slots ("pretrain.data" is the
+        data of the pretrain input). Artifacts name their inputs by id only, so a store can be
+        moved or mounted elsewhere and stages still find what they descend from."""
+        out: dict[str, Artifact] = {}
+        for slot, id in artifact.manifest.get("inputs", {}).items():
+            up = self.find_id(id)
+            if up is None:
+                raise StoreError(f"{artifact.stage}/{artifact.short} descends from {slot} "
+                                 f"{id[:12]}, which is not in store {self.root}")  # fmt: skip
+            out[slot] = up
+            out.update({f"{slot}.{k}": a for k, a in self.lineage(up).items()})
+        return out
+
     def dependents(self, artifact: Artifact) -> list[Artifact]:
         """Artifacts that name this one among their inputs."""
         return [a for a in self.artifacts() if artifact.id in a.manifest.get("inputs", {}).values()]
@@ -252,7 +283,7 @@ class Store:
                     "created": datetime.now(UTC).isoformat(timespec="seconds"),
                     "wall_time_s": round(wall, 3),
                     "host": socket.gethostname(),
-                    "argv": sys.argv,
+                    "argv": portable_argv(sys.argv),
                     "metrics": metrics,
                 }
                 _write_durable(work / MANIFEST, json.dumps(manifest, indent=2, default=str))

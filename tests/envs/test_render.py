@@ -7,8 +7,8 @@ import numpy as np
 import pytest
 
 from nerfrl.envs import make
+from nerfrl.envs.render import tile_grid
 from nerfrl.envs.scene import camera_matrices, camera_poses
-from nerfrl.render import tile_grid
 
 
 def test_tile_grid() -> None:

@@ -3,15 +3,21 @@
 import pytest
 import torch
 
-from nerfrl import nerf
+from nerfrl.models import nerf
 from nerfrl.models.data import Dataset, to_batch
 from nerfrl.models.decoders import ConvDecoder, NerfDecoder
 from nerfrl.models.decoders.nerf import LatentField
+from nerfrl.stages.pretrain import Config
+
+
+def nerf_config(**kw: object) -> Config:
+    """The pretrain Config (the paper's defaults) with the given fields changed."""
+    return Config(**kw)  # type: ignore[arg-type]
 
 
 def decoder(dataset: Dataset, **kw: object) -> NerfDecoder:
     ws = [list(x) for x in dataset.spec.workspace]
-    return NerfDecoder(8, (16, 16), ws, rays=12, samples=6, width=16, depth=2, **kw)
+    return NerfDecoder(8, (16, 16), ws, nerf_config(rays=12, samples=6, width=16, depth=2, **kw))
 
 
 def test_nerf_reconstruct_shapes_and_black_outside_the_box(dataset: Dataset) -> None:
@@ -69,8 +75,8 @@ def test_object_balance_gives_a_small_object_its_share_of_rays() -> None:
     counts = {}
     for balance in ("pixels", "objects"):
         torch.manual_seed(0)
-        dec = NerfDecoder(8, (32, 32), ws, rays=3000, samples=4, width=8, depth=1, dilate=1,
-                          balance=balance)  # fmt: skip
+        dec = NerfDecoder(8, (32, 32), ws, nerf_config(rays=3000, samples=4, width=8, depth=1,
+                                                       dilate=1, balance=balance))  # fmt: skip
         idx = dec.sample_pixels(masks, cam)[0]
         own = torch.nn.functional.max_pool2d(masks[:, 1:], 3, 1, 1).flatten()
         counts[balance] = float(own[idx].mean())
@@ -107,14 +113,14 @@ def test_visible_opacity_shares_the_composed_weights(dataset: Dataset) -> None:
 
 
 def test_every_layer_conditioning_and_the_authors_field() -> None:
-    field = LatentField(8, width=300, depth=3, freqs=0, embed=64)
+    field = LatentField(8, nerf_config(width=300, depth=3, freqs=0, embed=64))
     assert [m.out_features for m in field.hidden] == [300, 300] and field.out.in_features == 300
     assert field.embed[0].in_features == 3 and field.inp.in_features == 64
-    every = LatentField(8, width=16, depth=3, condition="every")
+    every = LatentField(8, nerf_config(width=16, depth=3, condition="every"))
     assert every.lat.out_features == 3 * 16
     x = torch.rand(1, 5, 3) * 2 - 1
     s1, _ = every(x, torch.zeros(1, 1, 8))
     s2, _ = every(x, torch.ones(1, 1, 8))
     assert not torch.allclose(s1, s2)
     with pytest.raises(ValueError, match="valid: input, every"):
-        LatentField(8, condition="film")
+        LatentField(8, nerf_config(condition="film"))

@@ -9,7 +9,7 @@ from nerfrl.models.encoders import FieldEncoder, ImageEncoder
 from nerfrl.models.encoders.convnet import ConvNet
 from nerfrl.models.encoders.image import normalise_cameras
 from nerfrl.models.encoders.resnet import Conv, ResNet18, fuse_batchnorm
-from tests.models.conftest import tiny
+from tests.conftest import tiny
 
 
 def test_resnet18_standard_parameter_count() -> None:

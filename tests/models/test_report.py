@@ -7,7 +7,7 @@ import torch
 from nerfrl.models import build_model
 from nerfrl.models import report as R
 from nerfrl.models.data import Dataset, split
-from tests.models.conftest import tiny
+from tests.conftest import tiny
 
 
 def test_loss_region_is_the_dilated_union() -> None:

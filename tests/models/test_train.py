@@ -6,7 +6,7 @@ import torch
 
 from nerfrl.models import build_model, validate
 from nerfrl.models.data import Dataset, split, to_batch
-from tests.models.conftest import tiny
+from tests.conftest import tiny
 
 # NeRF rows see foreground rays only (colour and density are learnt within a few dozen steps);
 # contrastive rows need more than 3 moments per batch to have negatives to tell apart.

@@ -118,7 +118,9 @@ def install_doubles(monkeypatch: pytest.MonkeyPatch, root: Path) -> tuple[Projec
     import types
 
     import nerfrl.envs
+    import nerfrl.stages.ppo
 
+    monkeypatch.setattr(nerfrl.stages.ppo, "ENV_NAMES", (*nerfrl.stages.ppo.ENV_NAMES, "tiny"))
     real_make = nerfrl.envs.make
     monkeypatch.setattr(nerfrl.envs, "make",
                         lambda name, **kw: TinyEnv() if name == "tiny" else real_make(name, **kw))

@@ -98,7 +98,7 @@ def test_mug_samples_are_collision_free() -> None:
 def test_validation_and_presets() -> None:
     with pytest.raises(ValueError, match="mug, push, door"):
         Config(env="cartpole")
-    with pytest.raises(ValueError, match="n must be"):
+    with pytest.raises(ValueError, match="n = 0 is invalid; valid: > 0"):
         Config(n=0)
     assert {f.name for f in dataclasses.fields(Config)} >= {"env", "n", "workers", "seed"}
     assert collect.SUMMARY == ("env", "n", "views", "res", "seed") and collect.INPUTS == {}

@@ -5,6 +5,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from nerfrl.rl.policy import PolicyInfo
 from nerfrl.stages import compare
 
 STEPS = [0, 100, 200]
@@ -20,8 +21,7 @@ def _fake_runs(root: Path) -> dict[str, Path]:
         for seed, success in enumerate(runs):
             d = root / f"run{i}"
             d.mkdir()
-            (d / "ppo.json").write_text(json.dumps(
-                {"config": {"env": "push", "seed": seed}, "method": method}))
+            PolicyInfo({"env": "push", "seed": seed}, method, None, 8, {}).write(d)
             (d / "curve.json").write_text(json.dumps(
                 [{"step": s, "success_rate": v, "mean_return": v, "episodes": 0,
                   "eval_episodes": 30} for s, v in zip(STEPS, success, strict=True)]))
@@ -75,5 +75,5 @@ def test_runs_on_different_eval_steps_are_interpolated() -> None:
     grid, success = compare.align([a, b])
     np.testing.assert_array_equal(grid, [0, 50, 100, 150])
     np.testing.assert_allclose(success, [[0, 0.25, 0.5, 0.75], [0, 0.5, 0.75, 1.0]])
-    with pytest.raises(ValueError, match="unexpected compare input"):
-        compare.load_runs({"other": Path(".")})
+    with pytest.raises(ValueError, match="at least one ppo run"):  # lineage slots are not runs
+        compare.load_runs({"runs.0.encoder": Path(".")})

@@ -7,6 +7,7 @@ import pytest
 from PIL import Image
 
 from nerfrl.rl.evaluate import TEST_SEED_BASE
+from nerfrl.rl.ppo import select_checkpoint
 from nerfrl.stages import eval as ev
 from nerfrl.stages import ppo
 from tests.rl.conftest import TinyEnv
@@ -19,7 +20,7 @@ def test_eval_with_high_mask_perturbation_and_video(monkeypatch, tmp_path: Path)
     out = tmp_path / "eval"
     out.mkdir()
     cfg = ev.Config(episodes=2, checkpoint="best", mask_perturb="high", video=1, n_envs=1)
-    m = ev.run(cfg, {"policy": ppo_dir}, out)
+    m = ev.run(cfg, {"policy": ppo_dir, "policy.encoder": tmp_path / "frozen"}, out)
     assert m["episodes"] == 2 and m["mask_perturb"] == "high"
     assert m["checkpoint_step"] in (64, 128) and m["ci_low"] <= m["success_rate"] <= m["ci_high"]
     rows = list(csv.DictReader((out / "episodes.csv").open()))
@@ -45,11 +46,11 @@ def test_checkpoint_selection(tmp_path: Path) -> None:
         [{"step": 50, "path": "a.zip", "success_rate": 0.5},
          {"step": 100, "path": "b.zip", "success_rate": 0.7},
          {"step": 150, "path": "c.zip", "success_rate": 0.1}]))
-    assert ev.select_checkpoint(tmp_path, "best") == (100, tmp_path / "checkpoints" / "b.zip")
-    assert ev.select_checkpoint(tmp_path, "last")[0] == 150
-    assert ev.select_checkpoint(tmp_path, "50")[0] == 50
+    assert select_checkpoint(tmp_path, "best") == (100, tmp_path / "checkpoints" / "b.zip")
+    assert select_checkpoint(tmp_path, "last")[0] == 150
+    assert select_checkpoint(tmp_path, "50")[0] == 50
     with pytest.raises(ValueError, match="no checkpoint at step 75"):
-        ev.select_checkpoint(tmp_path, "75")
+        select_checkpoint(tmp_path, "75")
 
 
 def test_state_policy_cannot_take_mask_perturbation(tmp_path: Path) -> None:
@@ -59,6 +60,6 @@ def test_state_policy_cannot_take_mask_perturbation(tmp_path: Path) -> None:
     out = tmp_path / "eval"
     out.mkdir()
     with pytest.raises(ValueError, match="need an encoder"):
-        ev.run(ev.Config(mask_perturb="low"), {"policy": kp}, out)
+        ev.check(ev.Config(mask_perturb="low"), {"policy": kp})
     m = ev.run(ev.Config(episodes=2, checkpoint="last", n_envs=1), {"policy": kp}, out)
     assert m["method"] == "Keypoints" and m["checkpoint_step"] == 128 and m["episodes"] == 2

@@ -10,33 +10,40 @@ import torch
 from nerfrl.models.data import load, write_synthetic
 from nerfrl.models.frozen import FrozenEncoder
 from nerfrl.stages import freeze, pretrain, render
-from tests.models.conftest import tiny
+from tests.conftest import tiny
 
 
 @pytest.fixture(scope="module")
 def pretrained(tmp_path_factory: pytest.TempPathFactory) -> Path:
     """A 1-epoch image+comp-nerf pretrain artifact on the synthetic spheres."""
     torch.set_num_threads(1)
-    data = tmp_path_factory.mktemp("collect")
-    write_synthetic(data / "data.zarr", n=4, views=2, res=16, seed=2)
-    out = tmp_path_factory.mktemp("pretrain")
-    pretrain.run(tiny(encoder="image", decoder="comp-nerf", epochs=1), {"data": data}, out)
+    root = tmp_path_factory.mktemp("chain")
+    write_synthetic(root / "collect" / "data.zarr", n=4, views=2, res=16, seed=2)
+    out = root / "pretrain"
+    out.mkdir()
+    pretrain.run(tiny(encoder="image", decoder="comp-nerf", epochs=1), {"data": root / "collect"},
+                 out)  # fmt: skip
     return out
+
+
+def lineage(pretrained: Path) -> dict[str, Path]:
+    """What the store hands freeze and render: the pretrain artifact and its data."""
+    return {"pretrain": pretrained, "pretrain.data": pretrained.parent / "collect"}
 
 
 def test_freeze_is_bitwise_deterministic(pretrained: Path, tmp_path: Path) -> None:
     a, b = tmp_path / "a", tmp_path / "b"
     a.mkdir()
     b.mkdir()
-    metrics = freeze.run(freeze.Config(checkpoint="last"), {"pretrain": pretrained}, a)
-    freeze.run(freeze.Config(checkpoint="1"), {"pretrain": pretrained}, b)
+    metrics = freeze.run(freeze.Config(checkpoint="last"), lineage(pretrained), a)
+    freeze.run(freeze.Config(checkpoint="1"), lineage(pretrained), b)
     assert metrics["dim"] == 128 and metrics["method"] == "NeRF-RL comp.+image"
     assert isinstance(metrics["probe_r2"], float)  # the synthetic set has keypoints
     assert (a / "latent_stats.npz").read_bytes() == (b / "latent_stats.npz").read_bytes()
     meta = json.loads((a / "encoder.json").read_text())
     assert meta["spec"]["views"] == 2 and meta["spec"]["res"] == [16, 16]
     assert meta["spec"]["objects"] == ["red", "blue"] and len(meta["spec"]["cameras"]) == 2
-    ds = load(Path(json.loads((pretrained / "data_ref.json").read_text())["data"]))
+    ds = load(pretrained.parent / "collect")
     e1, e2 = FrozenEncoder.load(a), FrozenEncoder.load(b)
     z1 = e1.encode(ds.images, ds.masks, ds.cameras)
     z2 = e2.encode(ds.images, ds.masks, ds.cameras)
@@ -55,7 +62,7 @@ def test_freeze_probes_each_object_on_held_out_episodes_and_another_seed(
     write_synthetic(other / "data.zarr", n=6, views=2, res=16, seed=9)
     out = tmp_path / "freeze"
     out.mkdir()
-    metrics = freeze.run(freeze.Config(probe_fit=3), {"pretrain": pretrained, "probe": other}, out)
+    metrics = freeze.run(freeze.Config(probe_fit=3), {**lineage(pretrained), "probe": other}, out)
     probes = json.loads((out / "probes.json").read_text())
     for where in ("heldout", "other"):
         for probe in ("linear", "knn", "mlp"):
@@ -65,11 +72,11 @@ def test_freeze_probes_each_object_on_held_out_episodes_and_another_seed(
 
 def test_freeze_rejects_unknown_checkpoint(pretrained: Path, tmp_path: Path) -> None:
     with pytest.raises(ValueError, match="valid: best, last"):
-        freeze.run(freeze.Config(checkpoint="7"), {"pretrain": pretrained}, tmp_path)
+        freeze.run(freeze.Config(checkpoint="7"), lineage(pretrained), tmp_path)
 
 
 def test_render_writes_views_and_orbit(pretrained: Path, tmp_path: Path) -> None:
-    metrics = render.run(render.Config(frames=3), {"pretrain": pretrained}, tmp_path)
+    metrics = render.run(render.Config(frames=3), lineage(pretrained), tmp_path)
     assert metrics == {"epoch": 1, "views": 2, "frames": 3, "objects": 2}
     from PIL import Image
 
@@ -79,7 +86,7 @@ def test_render_writes_views_and_orbit(pretrained: Path, tmp_path: Path) -> None
 
 
 def test_orbit_starts_at_the_first_camera() -> None:
-    from nerfrl import nerf
+    from nerfrl.models import nerf
 
     eye, target = torch.tensor([1.0, 0.5, 0.7]), torch.tensor([0.0, 0.0, 0.25])
     cam = nerf.look_at(eye, target, 30.0, (16, 16))

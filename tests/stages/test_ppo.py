@@ -4,6 +4,7 @@ from pathlib import Path
 
 import pytest
 
+from nerfrl.rl.policy import PolicyInfo, env_kwargs
 from nerfrl.stages import ppo
 from tests.rl.conftest import install_doubles
 
@@ -20,7 +21,7 @@ def tiny_encoder_run(monkeypatch: pytest.MonkeyPatch, root: Path) -> tuple[Path,
     return out, ppo.run(cfg, {"encoder": enc_dir}, out), enc
 
 
-def test_encoder_run_writes_curve_checkpoints_and_refs(monkeypatch, tmp_path: Path) -> None:
+def test_encoder_run_writes_curve_checkpoints_and_policy_info(monkeypatch, tmp_path: Path) -> None:
     out, metrics, _ = tiny_encoder_run(monkeypatch, tmp_path)
     for name in ("curve.csv", "curve.json", "curve.png", "checkpoints.json", "ppo.json"):
         assert (out / name).stat().st_size > 0
@@ -29,10 +30,10 @@ def test_encoder_run_writes_curve_checkpoints_and_refs(monkeypatch, tmp_path: Pa
     cks = json.loads((out / "checkpoints.json").read_text())
     assert [c["step"] for c in cks] == [64, 128]
     assert all((out / "checkpoints" / c["path"]).is_file() for c in cks)
-    ref = json.loads((out / "encoder_ref.json").read_text())
-    assert Path(ref["path"]) == (tmp_path / "frozen").absolute()
-    meta = json.loads((out / "ppo.json").read_text())
-    assert meta["method"] == metrics["method"] == "NeRF-RL comp.+image" and meta["dim"] == 8
+    info = PolicyInfo.read(out)
+    assert info.method == metrics["method"] == "NeRF-RL comp.+image" and info.dim == 8
+    assert info.env == "tiny" and info.normalize and info.env_kwargs["views"] == 2
+    assert str(tmp_path) not in (out / "ppo.json").read_text()  # no path inside an artifact
     assert metrics["steps"] == 128 and metrics["final_success"] == curve[-1]["success_rate"]
     assert metrics["best_success"] == max(p["success_rate"] for p in curve)
 
@@ -69,7 +70,7 @@ def test_presets_are_config_fields_and_module_conventions() -> None:
     assert all(set(p) <= names for p in ppo.PRESETS.values())
     assert ppo.VERSION == 1 and ppo.INPUTS == {"encoder": "freeze"}
     assert ppo.SUMMARY == ("env", "state", "steps", "seed")
-    assert ppo.env_kwargs(ppo.Config(state="pose"))["single_shape"] is True
+    assert env_kwargs(4, 64, False, "pose")["single_shape"] is True
 
 
 def real_frozen_dir(root: Path) -> Path:
@@ -103,7 +104,7 @@ def test_real_frozen_encoder_on_push(tmp_path: Path) -> None:
     ev_out = tmp_path / "eval"
     ev_out.mkdir()
     e = ev.run(ev.Config(episodes=1, mask_perturb="low", n_envs=1, device="cpu"),
-               {"policy": out}, ev_out)
+               {"policy": out, "policy.encoder": enc_dir}, ev_out)
     assert e["episodes"] == 1 and e["method"] == "NeRF-RL comp.+image"
 
 

@@ -10,17 +10,13 @@ import numpy as np
 import pytest
 import torch
 
-from nerfrl.models.data import write_synthetic
 from nerfrl.stages import pretrain
-from tests.models.conftest import tiny
+from tests.conftest import tiny
 
 
-@pytest.fixture(scope="module")
-def data_dir(tmp_path_factory: pytest.TempPathFactory) -> Path:
+@pytest.fixture(scope="module", autouse=True)
+def one_thread() -> None:
     torch.set_num_threads(1)  # shared test machine: no OpenMP spin contention
-    root = tmp_path_factory.mktemp("collect")
-    write_synthetic(root / "data.zarr", n=6, views=2, res=16, seed=1)
-    return root
 
 
 def test_pretrain_writes_checkpoints_curves_grids_and_metrics(data_dir: Path, tmp_path: Path):
@@ -37,7 +33,6 @@ def test_pretrain_writes_checkpoints_curves_grids_and_metrics(data_dir: Path, tm
     train_samples = metrics["train_samples"]
     assert len(rows) == metrics["steps"] == 3 * -(-train_samples // cfg.batch)
     assert (tmp_path / "loss.png").is_file() and (tmp_path / "loss.json").is_file()
-    assert json.loads((tmp_path / "data_ref.json").read_text())["data"] == str(data_dir.resolve())
     assert metrics["val_samples"] > 0 and 5.0 < metrics["psnr_region"] < 60.0
     for key in ("mean_psnr_region", "black_psnr_full", "psnr_region_gain", "knn_r2_mean",
                 "untrained_psnr_region", "untrained_knn_r2_mean", "train_minutes"):

@@ -88,6 +88,10 @@ class DoorEnv(NerfrlEnv):
         self.set_config(rng.uniform(0.0, 0.02), self.free_pusher_position(rng))
         self.blocked = False
 
+    def _restore(self, state: np.ndarray, keypoints: np.ndarray) -> None:
+        self.set_config(state[3], state[:3])
+        self.blocked = False
+
     def _apply_action(self, delta: np.ndarray) -> None:
         self.blocked = not self.move_mocap(delta, self.pusher_lo, self.pusher_hi,
                                            self.pusher_geoms, tol=0.008)

@@ -140,6 +140,11 @@ class MugEnv(NerfrlEnv):
                 self._hangs = False
                 return
 
+    def _restore(self, state: np.ndarray, keypoints: np.ndarray) -> None:
+        """The mug is upright at `state` (its centre) whenever a sample is recorded."""
+        self.place(state[:3])
+        self._hangs = self.hangs()
+
     def _apply_action(self, delta: np.ndarray) -> None:
         old = self.mug_pos
         lo, hi = self.bounds()

@@ -75,6 +75,15 @@ class PushEnv(NerfrlEnv):
                 break
         self.set_config(box, rng.uniform(0, 2 * np.pi), pusher)
 
+    def _restore(self, state: np.ndarray, keypoints: np.ndarray) -> None:
+        """The box's full pose: pushing tilts and lifts it a little, so its centre comes from the
+        corner keypoints (the state holds only its xy) and its quaternion from the state."""
+        q = self.box_qpos
+        self.data.qpos[q:q + 3] = keypoints[:8].mean(0)
+        self.data.qpos[q + 3:q + 7] = state[4:8] / np.linalg.norm(state[4:8])
+        self.data.qvel[:] = 0.0
+        self.data.mocap_pos[0] = keypoints[8]
+
     def _apply_action(self, delta: np.ndarray) -> None:
         self.move_mocap(delta, self.pusher_lo, self.pusher_hi, self.pusher_geoms, tol=0.01)
 

@@ -15,7 +15,7 @@ import gymnasium as gym  # noqa: E402
 import mujoco  # noqa: E402
 import numpy as np  # noqa: E402
 
-from nerfrl.render import MultiViewRenderer, tile_grid  # noqa: E402
+from nerfrl.envs.render import MultiViewRenderer, tile_grid  # noqa: E402
 
 CONVENTION = (
     "cameras[v] = K [R | t] maps world points (metres) to u = depth * (col, row, 1); row 0 is the "
@@ -132,7 +132,7 @@ class NerfrlEnv(gym.Env, metaclass=abc.ABCMeta):
     """Base class: builds the model from the task's XML at every reset, renders observations.
 
     Subclasses set the class attributes and implement `_sample_shape`, `_body_xml`,
-    `_init_config`, `_apply_action`, `_success`, `_failed`, `_keypoints`, `_state`,
+    `_init_config`, `_restore`, `_apply_action`, `_success`, `_failed`, `_keypoints`, `_state`,
     `oracle_action`.
     """
 
@@ -258,6 +258,14 @@ class NerfrlEnv(gym.Env, metaclass=abc.ABCMeta):
         obs["state"] = np.asarray(self._state(), np.float32)
         return {k: obs[k] for k in self.observe}
 
+    def restore(self, shape_params: np.ndarray, state: np.ndarray, keypoints: np.ndarray) -> None:
+        """Rebuild a recorded sample's scene from what `collect` stores of it (shape_params,
+        state, keypoints): geometry, cameras and object poses as they were rendered, so the
+        sample's ground truth (meshes, masks) can be recomputed without a stored MuJoCo state."""
+        self.build(shape_params)
+        self._restore(np.asarray(state, np.float64), np.asarray(keypoints, np.float64))
+        mujoco.mj_forward(self.model, self.data)
+
     def render(self) -> np.ndarray | None:
         """First view's RGB image (rgb_array mode)."""
         if self.render_mode != "rgb_array":
@@ -312,6 +320,11 @@ class NerfrlEnv(gym.Env, metaclass=abc.ABCMeta):
     @abc.abstractmethod
     def _init_config(self, rng: np.random.Generator) -> None:
         """Random initial configuration of the freshly built model."""
+
+    @abc.abstractmethod
+    def _restore(self, state: np.ndarray, keypoints: np.ndarray) -> None:
+        """Pose the freshly built model as recorded in `state` [state_dim] and `keypoints`
+        [n_keypoints, 3] (what `_state` and `_keypoints` returned)."""
 
     @abc.abstractmethod
     def _apply_action(self, delta: np.ndarray) -> None:

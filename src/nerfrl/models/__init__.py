@@ -6,26 +6,20 @@ from typing import Any, Protocol
 
 from torch import Tensor, nn
 
+from nerfrl.errors import ConfigError
 from nerfrl.models.data import Batch, DataSpec
 from nerfrl.models.decoders import DECODERS, ContrastiveDecoder, ConvDecoder, NerfDecoder
+from nerfrl.models.decoders.nerf import NerfConfig
 from nerfrl.models.encoders import ENCODERS
 
 
-class ModelConfig(Protocol):
-    """The fields of the pretrain stage's Config that shape the model."""
+class ModelConfig(NerfConfig, Protocol):
+    """The fields of the pretrain stage's Config that shape the model (the decoder's, and the
+    encoder's below); their defaults and docs live in that Config."""
 
     encoder: str
     decoder: str
     latent: int
-    rays: int
-    samples: int
-    hierarchical: bool
-    importance: int
-    fg_fraction: float
-    dilate: int
-    width: int
-    depth: int
-    freqs: int
     grid: int
     field_cube: float
     enc_res: int
@@ -33,12 +27,6 @@ class ModelConfig(Protocol):
     cnn: str
     pool: str
     hidden: int
-    condition: str
-    sigma_bias: float
-    rgb_bias: float
-    balance: str
-    mask_weight: float
-    embed: int
     curl_view: int
 
 
@@ -48,31 +36,15 @@ NORMS = ("batch", "group", "none")
 def validate(encoder: str, decoder: str, norm: str = "batch") -> None:
     """One clear line naming the valid choices for an unknown or senseless combination."""
     if norm not in NORMS:
-        raise ValueError(f"unknown norm {norm!r}; valid: {', '.join(NORMS)}")
+        raise ConfigError(f"unknown norm {norm!r}; valid: {', '.join(NORMS)}")
     if decoder not in DECODERS:
-        raise ValueError(f"unknown decoder {decoder!r}; valid decoders: {', '.join(DECODERS)}")
+        raise ConfigError(f"unknown decoder {decoder!r}; valid decoders: {', '.join(DECODERS)}")
     if encoder not in ENCODERS:
-        raise ValueError(f"unknown encoder {encoder!r}; valid encoders: {', '.join(ENCODERS)}")
+        raise ConfigError(f"unknown encoder {encoder!r}; valid encoders: {', '.join(ENCODERS)}")
     ok = DECODERS[decoder].encoders
     if encoder not in ok:
         msg = f"decoder {decoder!r} cannot train encoder {encoder!r}; valid: {', '.join(ok)}"
-        raise ValueError(msg)
-
-
-PAPER_NAMES: dict[tuple[str, str], str] = {
-    ("field", "comp-nerf"): "NeRF-RL comp.+field",
-    ("image", "comp-nerf"): "NeRF-RL comp.+image",
-    ("image", "global-nerf"): "NeRF-RL global+image",
-    ("image", "comp-conv"): "Conv. Autoencoder, c",
-    ("image", "global-conv"): "Conv. Autoencoder, g",
-    ("image", "curl"): "CURL",
-    ("field", "multi-curl"): "Multi-CURL",
-}
-
-
-def method_name(encoder: str, decoder: str) -> str:
-    """The paper's Table 1 name of an encoder/decoder pair (else 'decoder+encoder')."""
-    return PAPER_NAMES.get((encoder, decoder), f"{decoder}+{encoder}")
+        raise ConfigError(msg)
 
 
 def field_box(spec: DataSpec, cube: float) -> list[list[float]]:
@@ -97,7 +69,7 @@ def encoder_kwargs(cfg: ModelConfig, spec: DataSpec) -> dict[str, Any]:
     }
     if d.pairs == "crop":
         if not 0 <= cfg.curl_view < spec.views:
-            raise ValueError(f"curl_view {cfg.curl_view} out of range; valid: 0..{spec.views - 1}")
+            raise ConfigError(f"curl_view {cfg.curl_view} out of range; valid: 0..{spec.views - 1}")
         kw |= {"views": [cfg.curl_view], "use_masks": False}
     if cfg.encoder == "image":
         kw |= {"enc_res": cfg.enc_res, "norm": cfg.norm, "cnn": cfg.cnn, "pool": cfg.pool,
@@ -134,12 +106,7 @@ def build_model(cfg: ModelConfig, spec: DataSpec) -> AutoEncoder:
     k = encoder.k
     if d.kind == "nerf":
         ws = [list(spec.workspace[0]), list(spec.workspace[1])]
-        decoder: nn.Module = NerfDecoder(
-            k, spec.res, ws, cfg.rays, cfg.samples, cfg.hierarchical, cfg.importance,
-            cfg.fg_fraction, cfg.dilate, cfg.width, cfg.depth, cfg.freqs,
-            condition=cfg.condition, sigma_bias=cfg.sigma_bias, rgb_bias=cfg.rgb_bias,
-            balance=cfg.balance, mask_weight=cfg.mask_weight, embed=cfg.embed,
-        )  # fmt: skip
+        decoder: nn.Module = NerfDecoder(k, spec.res, ws, cfg)
     elif d.kind == "conv":
         decoder = ConvDecoder(k, spec.res)
     else:
@@ -148,5 +115,5 @@ def build_model(cfg: ModelConfig, spec: DataSpec) -> AutoEncoder:
 
 
 __all__ = [
-    "AutoEncoder", "build_encoder", "build_model", "encoder_kwargs", "method_name", "validate",
+    "AutoEncoder", "build_encoder", "build_model", "encoder_kwargs", "validate",
 ]  # fmt: skip

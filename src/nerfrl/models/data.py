@@ -1,4 +1,5 @@
-"""Dataset access: the Zarr group written by `collect` (CONTRACT.md), split, batches."""
+"""Dataset access: the Zarr group written by `collect` (README, "The artifact store"), split,
+batches."""
 
 from __future__ import annotations
 
@@ -38,6 +39,7 @@ class Dataset:
     perturbed_cameras: np.ndarray | None = None
     keypoints: np.ndarray | None = None  # float32 [N, K, 3] expert keypoints, when collected
     state: np.ndarray | None = None  # float32 [N, S] the env's state vector, when collected
+    shape_params: np.ndarray | None = None  # float32 [N, P] each sample's object shapes
 
 
 @dataclass(frozen=True)
@@ -95,6 +97,7 @@ def load(artifact: Path) -> Dataset:
         episode=np.asarray(g["episode"][:], dtype=np.int64),
         keypoints=np.asarray(g["keypoints"][:], dtype=np.float32) if "keypoints" in g else None,
         state=np.asarray(g["state"][:], dtype=np.float32) if "state" in g else None,
+        shape_params=np.asarray(g["shape_params"][:]) if "shape_params" in g else None,
         **extra,
     )
 
@@ -149,7 +152,7 @@ def write_synthetic(
     """A mujoco-free dataset in the collect schema: two Lambertian spheres (red, blue) at random
     places in a 0.5 m workspace, ray-traced analytically with the camera convention; masks are
     the visible pixels of each sphere; two samples per episode. For tests and benchmarks."""
-    from nerfrl import nerf
+    from nerfrl.models import nerf
 
     rng = np.random.default_rng(seed)
     lo, hi = np.array([-0.25, -0.25, 0.0]), np.array([0.25, 0.25, 0.5])

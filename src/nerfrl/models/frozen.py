@@ -2,8 +2,8 @@
 
 from __future__ import annotations
 
-import json
 import os
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -13,6 +13,7 @@ from torch import nn
 
 from nerfrl.models import build_encoder
 from nerfrl.models.encoders.resnet import fuse_batchnorm
+from nerfrl.models.records import EncoderInfo
 
 
 class FrozenEncoder:
@@ -30,14 +31,14 @@ class FrozenEncoder:
     def load(cls, directory: Path, device: str = "cpu") -> FrozenEncoder:
         """From a `freeze` artifact: encoder.json (name, kwargs, spec) + encoder.pt (weights)."""
         directory = Path(directory)
-        meta = json.loads((directory / "encoder.json").read_text())
-        kwargs = meta["kwargs"]
-        if meta["encoder"] == "image":  # version-1 freezes predate `norm` and used GroupNorm
+        info = EncoderInfo.read(directory)
+        kwargs = info.kwargs
+        if info.encoder == "image":  # version-1 freezes predate `norm` and used GroupNorm
             kwargs = {"norm": "group", **kwargs}
-        encoder = build_encoder(meta["encoder"], kwargs)
+        encoder = build_encoder(info.encoder, kwargs)
         state = torch.load(directory / "encoder.pt", map_location="cpu", weights_only=True)
         encoder.load_state_dict(state)
-        return cls(encoder, meta["spec"], device)
+        return cls(encoder, info.spec, device)
 
     @torch.inference_mode()
     def encode(
@@ -73,3 +74,26 @@ class FrozenEncoder:
             )
             out.append(z.flatten(1).float().cpu().numpy())
         return np.concatenate(out, 0) if out else np.zeros((0, self.dim), np.float32)
+
+
+def reconstructor(
+    pretrain_dir: Path, encoder_dir: Path
+) -> Callable[[np.ndarray, np.ndarray], np.ndarray] | None:
+    """For a frozen NeRF-decoder encoder: (flat latent [D], cameras [V,3,4]) -> uint8 [V,H,W,3],
+    the views rendered by its pretrain artifact's decoder at the frozen checkpoint; else None."""
+    from nerfrl.models.decoders import DECODERS
+    from nerfrl.models.train import load_checkpoint
+
+    info = EncoderInfo.read(encoder_dir)
+    if info.decoder not in DECODERS or DECODERS[info.decoder].kind != "nerf":
+        return None
+    model, _, _ = load_checkpoint(pretrain_dir, str(info.checkpoint))
+    m_lat, k = model.encoder.m_lat, model.encoder.k
+
+    @torch.no_grad()
+    def render(z: np.ndarray, cameras: np.ndarray) -> np.ndarray:
+        zz = torch.from_numpy(z).reshape(1, m_lat, k)
+        img = model.decoder.reconstruct(zz, torch.from_numpy(cameras)[None])[0]
+        return (img.clamp(0, 1).numpy() * 255).round().astype(np.uint8)
+
+    return render

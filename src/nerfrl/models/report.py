@@ -201,7 +201,7 @@ class Reporter:
         fit: int = 2000,
         seed: int = 0,
     ) -> None:
-        from nerfrl import nerf
+        from nerfrl.models import nerf
         from nerfrl.models.data import to_batch
 
         rng = np.random.default_rng(seed)

@@ -17,6 +17,7 @@ import torch
 from PIL import Image
 from torch import Tensor
 
+from nerfrl.errors import ConfigError, check_device
 from nerfrl.models import AutoEncoder, ModelConfig, build_model, encoder_kwargs
 from nerfrl.models.data import Batch, Dataset, epoch_batches, split, to_batch
 
@@ -34,9 +35,10 @@ HEADLINE = ("psnr_region", "psnr_full", "psnr_region_gain", "linear_r2_mean", "k
 
 
 def resolve_device(device: str) -> torch.device:
-    """'auto' -> cuda when available, else cpu."""
+    """'auto' -> cuda when available, else cpu; a device this machine lacks is a ConfigError."""
     if device == "auto":
         return torch.device("cuda" if torch.cuda.is_available() else "cpu")
+    check_device(device)
     return torch.device(device)
 
 
@@ -268,19 +270,23 @@ def train(cfg: Any, ds: Dataset, out_dir: Path, progress: bool = True) -> dict[s
     }
 
 
+def checkpoint_epoch(pretrain_dir: Path, which: str) -> int:
+    """The epoch of checkpoint `which` ('best', 'last' or a kept epoch) of a pretrain artifact."""
+    index = json.loads((pretrain_dir / "checkpoints" / "index.json").read_text())
+    if which in ("best", "last"):
+        return int(index[which])
+    if which.isdigit() and int(which) in index["epochs"]:
+        return int(which)
+    raise ConfigError(f"checkpoint {which!r} not found; valid: best, last, {index['epochs']}")
+
+
 def load_checkpoint(pretrain_dir: Path, which: str = "best") -> tuple[AutoEncoder, dict, int]:
     """Rebuild the model of a pretrain artifact and load checkpoint `which`
     ('best', 'last' or an epoch number). -> (model in eval mode on cpu, model.json, epoch)."""
     from nerfrl.models.data import DataSpec
 
     info = json.loads((pretrain_dir / "model.json").read_text())
-    index = json.loads((pretrain_dir / "checkpoints" / "index.json").read_text())
-    if which in ("best", "last"):
-        epoch = int(index[which])
-    elif which.isdigit() and int(which) in index["epochs"]:
-        epoch = int(which)
-    else:
-        raise ValueError(f"checkpoint {which!r} not found; valid: best, last, {index['epochs']}")
+    epoch = checkpoint_epoch(pretrain_dir, which)
     spec = DataSpec(**{**info["spec"], "objects": tuple(info["spec"]["objects"]),
                        "res": tuple(info["spec"]["res"])})  # fmt: skip
     saved = json.loads((pretrain_dir / "config.json").read_text())

@@ -162,3 +162,47 @@ def write_gif(frames: Sequence[np.ndarray], path: Path, fps: int = 10) -> Path:
     images = [Image.fromarray(f) for f in frames]
     images[0].save(path, save_all=True, append_images=images[1:], duration=1000 // fps, loop=0)
     return path
+
+
+Frames = dict[int, list[np.ndarray]]
+Reconstruct = Callable[[np.ndarray, np.ndarray], np.ndarray]
+
+
+def test_rollouts(venv: VecEnv, policy: Path | None, first_seed: int, episodes: int,
+                  video: int = 0, show_masks: bool = False, seed: int = 0,
+                  recon: Reconstruct | None = None) -> tuple[list[Episode], Frames]:  # fmt: skip
+    """Episodes of a saved SB3 policy (None: uniform random actions seeded by `seed`) on the
+    env seeds first_seed, first_seed + 1, ..., and GIF frames of the first `video` of them: the
+    views; with `show_masks` also the views cut to the masks the encoder received; given
+    `recon`, the reconstruction from the latent the policy acted on."""
+    if policy is None:
+        act = random_actor(venv, seed)
+    else:
+        from stable_baselines3 import PPO
+
+        model = PPO.load(policy, device="cpu")
+
+        def act(obs: np.ndarray) -> np.ndarray:
+            return model.predict(obs, deterministic=True)[0]
+
+    frames: Frames = {i: [] for i in range(video)}
+
+    def record(start: int, active: np.ndarray) -> None:
+        featurizer = getattr(venv, "featurizer", None)
+        masks = getattr(featurizer, "last_masks", None)
+        latents = getattr(featurizer, "last_latents", None)
+        raw = venv.last_raw
+        for i in active:
+            if start + i < video:
+                img = raw["images"][i]
+                v = len(img) if masks is None else masks.shape[1]
+                img = img[:v]
+                seen = rendered = None
+                if show_masks and masks is not None:
+                    seen = img * masks[i].any(axis=1)[..., None].astype(np.uint8)
+                if recon is not None and latents is not None:
+                    rendered = recon(latents[i], raw["cameras"][i][:v])
+                frames[start + i].append(views_frame(img, seen, rendered))
+
+    eps = run_episodes(venv, act, first_seed, episodes, record if video else None)
+    return eps, frames

@@ -13,10 +13,11 @@ from __future__ import annotations
 
 import csv
 import json
+import sys
 import time
 from collections.abc import Callable, Iterator
 from contextlib import contextmanager
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, fields
 from pathlib import Path
 from typing import Any
 
@@ -27,6 +28,7 @@ from stable_baselines3.common.callbacks import BaseCallback
 from stable_baselines3.common.monitor import Monitor
 from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv, VecEnv
 
+from nerfrl.errors import ConfigError
 from nerfrl.rl.evaluate import EVAL_SEED_BASE, Act, Summary, random_actor, run_episodes
 from nerfrl.rl.wrapper import EncodingVecEnv, Featurizer
 
@@ -64,18 +66,21 @@ def make_vec_env(env_fn: EnvFn, n_envs: int, start_method: str = "forkserver") -
 
 @dataclass(frozen=True)
 class TrainSettings:
-    """What the training loop needs besides environments and features.
-
-    n_steps and batch_size are SB3's PPO knobs at their SB3 defaults; only tests shrink them.
-    """
+    """What the training loop needs besides environments and features: the fields of the same
+    names of the ppo stage's Config, which holds their defaults and docs (`of` copies them)."""
 
     steps: int
-    seed: int = 0
-    eval_every: int = 10_000
-    eval_episodes: int = 30
-    checkpoint_every: int = 50_000
-    n_steps: int = 2048
-    batch_size: int = 64
+    seed: int
+    eval_every: int
+    eval_episodes: int
+    checkpoint_every: int
+    n_steps: int
+    batch_size: int
+
+    @classmethod
+    def of(cls, cfg: Any) -> TrainSettings:
+        """The settings of a config that has these fields (by name)."""
+        return cls(**{f.name: getattr(cfg, f.name) for f in fields(cls)})
 
 
 @dataclass(frozen=True)
@@ -112,20 +117,29 @@ class TrainResult:
 
 
 class _Progress:
-    """A rich progress bar that tests and pipes can silence."""
+    """A rich progress bar that tests can silence, plus one plain line per evaluation (above the
+    bar on a terminal, alone in a log file), so `nerfrl ppo ... 2> log` shows the curve live."""
 
     def __init__(self, total: int, show: bool) -> None:
-        self.show = show
+        self.show, self.total, self.t0 = show, total, time.perf_counter()
         if show:
             from nerfrl.progress import progress_bar
 
-            self.bar = progress_bar(transient=True)
+            # in a log the evaluation lines below are the progress: no step lines between them
+            self.bar = progress_bar(transient=True, disable=not sys.stderr.isatty())
             self.task = self.bar.add_task("ppo", total=total)
             self.bar.start()
 
     def update(self, completed: int) -> None:
         if self.show:
             self.bar.update(self.task, completed=completed)
+
+    def log(self, point: CurvePoint) -> None:
+        if self.show:
+            minutes = (time.perf_counter() - self.t0) / 60
+            self.bar.console.print(
+                f"ppo: step {point.step}/{self.total}, {minutes:.1f} min: success "
+                f"{point.success_rate:.2f}, return {point.mean_return:.2f}", highlight=False)
 
     def close(self) -> None:
         if self.show:
@@ -160,6 +174,7 @@ class EvalCheckpointCallback(BaseCallback):
                            self.train_episodes, summary.episodes)
         self.curve.append(point)
         self.eval_seconds += time.perf_counter() - t
+        self.bar.log(point)
         return point
 
     def checkpoint(self) -> None:
@@ -277,3 +292,21 @@ def read_curve(run_dir: Path) -> list[CurvePoint]:
 def best_checkpoint(checkpoints: list[Checkpoint]) -> Checkpoint:
     """Highest training-time eval success (paper appendix); ties go to the later checkpoint."""
     return max(checkpoints, key=lambda c: (c.success_rate, c.step))
+
+
+def select_checkpoint(ppo_dir: Path, which: str) -> tuple[int, Path]:
+    """(step, path) of the requested checkpoint of a ppo artifact."""
+    cks = [Checkpoint(**c) for c in json.loads((ppo_dir / "checkpoints.json").read_text())]
+    if not cks:
+        raise ConfigError(f"ppo {ppo_dir.name[:12]} has no checkpoints (a random-policy run?)")
+    if which == "best":
+        ck = best_checkpoint(cks)
+    elif which == "last":
+        ck = max(cks, key=lambda c: c.step)
+    else:
+        match = [c for c in cks if str(c.step) == which]
+        if not match:
+            raise ConfigError(f"no checkpoint at step {which}; valid: best, last, "
+                              f"{', '.join(str(c.step) for c in cks)}")  # fmt: skip
+        ck = match[0]
+    return ck.step, ppo_dir / "checkpoints" / ck.path

@@ -3,8 +3,10 @@
 A stage module defines ``VERSION`` (bumped when its output changes), ``INPUTS`` (input slot ->
 upstream stage), ``SUMMARY`` (parameters shown by ``nerfrl ls``), a frozen dataclass ``Config``
 with the paper's defaults, ``PRESETS`` (data, not code paths) and
-``run(cfg, inputs, out_dir) -> metrics``. Stage modules import torch and mujoco only inside
-``run`` so that the CLI starts fast.
+``run(cfg, inputs, out_dir) -> metrics`` (and, optionally, ``check(cfg, inputs)``, which raises
+ConfigError before the store changes), where ``inputs`` maps each input slot and each
+upstream artifact of one ("pretrain.data": the data of the pretrain input) to its directory.
+Stage modules import torch and mujoco only inside ``run`` so that the CLI starts fast.
 """
 
 from __future__ import annotations
@@ -17,7 +19,10 @@ from pathlib import Path
 from types import ModuleType
 from typing import Any
 
+from nerfrl.errors import ConfigError
 from nerfrl.store import Artifact, BuildResult, Store
+
+__all__ = ["STAGES", "ConfigError", "Stage", "load", "register", "split_params"]
 
 # One line per stage. A new stage is one new module plus one line here.
 STAGES: dict[str, str] = {
@@ -32,10 +37,6 @@ STAGES: dict[str, str] = {
 
 # Fields that choose *how* a result is computed, never *what* it is: recorded, not hashed.
 RUNTIME_FIELDS = frozenset({"device", "workers"})
-
-
-class ConfigError(ValueError):
-    """A parameter the user gave does not fit the stage: exit code 2."""
 
 
 @dataclass(frozen=True)
@@ -106,7 +107,12 @@ class Stage:
     ) -> BuildResult:
         """Build (or reuse) the artifact of ``cfg`` over ``inputs`` in ``store``."""
         params, runtime = split_params(cfg)
-        paths = {slot: a.path for slot, a in inputs.items()}
+        paths = {}
+        for slot, a in inputs.items():
+            paths[slot] = a.path
+            paths.update({f"{slot}.{k}": up.path for k, up in store.lineage(a).items()})
+        if hasattr(self.module, "check"):  # input-dependent checks, before the store changes
+            self.module.check(cfg, paths)
         derived = {"env": params.get("env") or _inherited_env(inputs)}
         return store.build(
             self.name,

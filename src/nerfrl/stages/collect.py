@@ -18,13 +18,15 @@ from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
+from nerfrl.errors import check_fields
+from nerfrl.names import ENV_NAMES
+
 if TYPE_CHECKING:
     import numpy as np
 
 VERSION = 2  # 2: push restarts every 25 steps (was: when the box fell off, ~48 steps)
 INPUTS: dict[str, str] = {}
 SUMMARY = ("env", "n", "views", "res", "seed")
-ENV_NAMES = ("mug", "push", "door")  # == nerfrl.envs.ENVS keys (not imported: no mujoco here)
 SHARD = 64  # samples per shard: fixes the data layout independently of `workers`
 CHUNK = 16  # samples per zarr chunk (divides SHARD, so shards write whole chunks)
 
@@ -33,21 +35,18 @@ CHUNK = 16  # samples per zarr chunk (divides SHARD, so shards write whole chunk
 class Config:
     """Dataset parameters; `workers` only decides how fast it is made (not part of the id)."""
 
-    env: str = "push"
-    n: int = 200
-    views: int = 4
-    res: int = 64
-    seed: int = 0
-    single_shape: bool = False
-    perturbed_views: bool = False
-    workers: int = 2
+    env: str = "push"  # environment: mug, push or door
+    n: int = 200  # samples (scene configurations) to render
+    views: int = 4  # camera views per sample
+    res: int = 64  # image side in pixels (square)
+    seed: int = 0  # seeds every shard's scenes and actions
+    single_shape: bool = False  # one fixed object shape (the paper's single-shape variants)
+    perturbed_views: bool = False  # also V perturbed views per sample (Multi-CURL's pairs)
+    workers: int = 2  # worker processes (not part of the id: the bytes do not depend on it)
 
     def __post_init__(self) -> None:
-        if self.env not in ENV_NAMES:
-            raise ValueError(f"unknown env {self.env!r}; valid: {', '.join(ENV_NAMES)}")
-        for name in ("n", "views", "res", "workers"):
-            if getattr(self, name) < 1:
-                raise ValueError(f"{name} must be >= 1, got {getattr(self, name)}")
+        check_fields(self, positive=("n", "views", "res", "workers"), nonnegative=("seed",),
+                     choices={"env": ENV_NAMES})  # fmt: skip
 
 
 # Paper sizes: 10,000 mug and 50,000 door configurations (App. D); the pushing data set of the

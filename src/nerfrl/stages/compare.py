@@ -15,6 +15,8 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
+from nerfrl.errors import ConfigError, check_fields
+
 if TYPE_CHECKING:
     import numpy as np
 
@@ -35,8 +37,14 @@ class Config:
     seed: int = 0
     """Seeds the bootstrap."""
 
+    def __post_init__(self) -> None:
+        check_fields(self, positive=("confidence", "ci", "resamples"), nonnegative=("seed",))
+        if not (self.confidence < 1 and self.ci < 1):
+            raise ConfigError(f"compare: confidence = {self.confidence}, ci = {self.ci}; "
+                              "valid: both strictly between 0 and 1")  # fmt: skip
 
-PRESETS: dict[str, dict[str, Any]] = {"tiny": {"resamples": 200}, "paper": {}}
+
+PRESETS: dict[str, dict[str, Any]] = {"tiny": {"resamples": 200}, "cpu": {}, "paper": {}}
 
 
 @dataclass(frozen=True)
@@ -56,21 +64,20 @@ def env_variant(config: dict[str, object]) -> str:
 
 
 def load_runs(inputs: dict[str, Path]) -> list[Run]:
-    """Runs in the order of their slot index ("runs.0", "runs.1", ...; a lone "runs" too)."""
+    """Runs in the order of their slot index ("runs.0", "runs.1", ...; a lone "runs" too); the
+    runs' own lineage ("runs.0.encoder", ...) is not read."""
     import numpy as np
 
-    def index(key: str) -> int:
-        m = re.fullmatch(r"runs(?:\.(\d+))?", key)
-        if m is None:
-            raise ValueError(f"unexpected compare input {key!r}; expected runs.0, runs.1, ...")
-        return int(m.group(1) or 0)
+    from nerfrl.rl.policy import PolicyInfo
 
+    slots = {int(m.group(1) or 0): key for key in inputs
+             if (m := re.fullmatch(r"runs(?:\.(\d+))?", key))}  # fmt: skip
     runs = []
-    for key in sorted(inputs, key=index):
+    for _, key in sorted(slots.items()):
         d = Path(inputs[key])
-        meta = json.loads((d / "ppo.json").read_text())
+        info = PolicyInfo.read(d)
         curve = json.loads((d / "curve.json").read_text())
-        runs.append(Run(env_variant(meta["config"]), meta["method"], int(meta["config"]["seed"]),
+        runs.append(Run(env_variant(info.config), info.method, int(info.config["seed"]),
                         np.array([p["step"] for p in curve], dtype=np.float64),
                         np.array([p["success_rate"] for p in curve], dtype=np.float64)))
     if not runs:

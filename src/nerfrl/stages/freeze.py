@@ -9,6 +9,9 @@ import json
 from dataclasses import asdict, dataclass
 from pathlib import Path
 
+from nerfrl.errors import ConfigError, check_fields
+from nerfrl.names import method_label
+
 VERSION = 2  # 2: per-object probes (linear, kNN) on held-out episodes and an optional dataset
 INPUTS: dict[str, str] = {"pretrain": "pretrain"}  # optional "probe": a collect artifact
 SUMMARY: tuple[str, ...] = ("checkpoint",)
@@ -22,8 +25,21 @@ class Config:
     probe_fit: int = 2000  # training samples the per-object probes are fit on
     device: str = "auto"  # auto | cpu | cuda (not part of the artifact id)
 
+    def __post_init__(self) -> None:
+        check_fields(self, positive=("probe_fit",))
+        if self.checkpoint not in ("best", "last") and not self.checkpoint.isdigit():
+            raise ConfigError(f"freeze: checkpoint = {self.checkpoint!r} is invalid; "
+                              "valid: best, last or an epoch number")  # fmt: skip
 
-PRESETS: dict[str, dict[str, object]] = {"tiny": {}, "paper": {"checkpoint": "best"}}
+
+PRESETS: dict[str, dict[str, object]] = {"tiny": {}, "cpu": {}, "paper": {}}
+
+
+def check(cfg: Config, inputs: dict[str, Path]) -> None:
+    """Before anything is built: the checkpoint exists."""
+    from nerfrl.models.train import checkpoint_epoch
+
+    checkpoint_epoch(Path(inputs["pretrain"]), cfg.checkpoint)
 
 
 def run(cfg: Config, inputs: dict[str, Path], out_dir: Path) -> dict:
@@ -34,17 +50,15 @@ def run(cfg: Config, inputs: dict[str, Path], out_dir: Path) -> dict:
     import numpy as np
     import torch
 
-    from nerfrl.models import method_name
     from nerfrl.models.data import load
     from nerfrl.models.frozen import FrozenEncoder
     from nerfrl.models.probe import ridge_r2
+    from nerfrl.models.records import EncoderInfo
     from nerfrl.models.train import load_checkpoint, resolve_device, set_threads
 
     set_threads()
     pre = Path(inputs["pretrain"])
-    data_dir = Path(inputs["data"]) if "data" in inputs else None
-    if data_dir is None:
-        data_dir = Path(json.loads((pre / "data_ref.json").read_text())["data"])
+    data_dir = Path(inputs["pretrain.data"])
     model, info, epoch = load_checkpoint(pre, cfg.checkpoint)
     encoder = model.encoder.eval()
     torch.save(encoder.state_dict(), out_dir / "encoder.pt")
@@ -55,18 +69,11 @@ def run(cfg: Config, inputs: dict[str, Path], out_dir: Path) -> dict:
     }
     spec.pop("n")
     spec.pop("perturbed")
-    method = method_name(info["encoder"], info["decoder"])
-    meta = {
-        "encoder": info["encoder"],
-        "decoder": info["decoder"],
-        "method": method,
-        "kwargs": info["encoder_kwargs"],
-        "spec": spec,
-        "checkpoint": epoch,
-        "dim": int(encoder.m_lat * encoder.k),
-        "config": json.loads((pre / "config.json").read_text()),
-    }
-    (out_dir / "encoder.json").write_text(json.dumps(meta, indent=1))
+    method = method_label(info["encoder"], info["decoder"])
+    EncoderInfo(encoder=info["encoder"], spec=spec, decoder=info["decoder"],
+                kwargs=info["encoder_kwargs"], method=method, checkpoint=epoch,
+                dim=int(encoder.m_lat * encoder.k),
+                config=json.loads((pre / "config.json").read_text())).write(out_dir)
     frozen = FrozenEncoder.load(out_dir, device=str(resolve_device(cfg.device)))
     z = frozen.encode(ds.images, ds.masks, ds.cameras)
     std = z.std(0)

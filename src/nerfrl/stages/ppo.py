@@ -2,8 +2,7 @@
 
 Artifact: curve.csv / curve.json / curve.png (success rate, mean return and training episodes
 at every evaluation point), checkpoints/step_*.zip, checkpoints.json (step, file, eval success),
-ppo.json (config, method label, encoder names and spec, feature dim) and, for encoder runs,
-encoder_ref.json (the absolute frozen-encoder path, so `eval` can find it from this dir alone).
+ppo.json (rl.policy.PolicyInfo: config, method label, encoder names and spec, feature dim).
 """
 
 from __future__ import annotations
@@ -11,16 +10,15 @@ from __future__ import annotations
 import json
 from dataclasses import asdict, dataclass
 from pathlib import Path
-from typing import TYPE_CHECKING, Any
+from typing import Any
 
-if TYPE_CHECKING:
-    from nerfrl.rl.wrapper import Featurizer
+from nerfrl.errors import ConfigError, check_fields
+from nerfrl.names import ENV_NAMES, STATES
 
 VERSION = 1
 INPUTS: dict[str, str] = {"encoder": "freeze"}
 """The encoder slot is optional: state runs (cfg.state set) get no inputs."""
 SUMMARY = ("env", "state", "steps", "seed")
-STATES = ("keypoints", "pose", "random")
 
 
 @dataclass(frozen=True)
@@ -45,8 +43,11 @@ class Config:
     checkpoint_every: int = 50_000
     """Environment steps between checkpoints (paper: 50,000); one is also saved at the end."""
     views: int = 4
+    """Camera views per observation; an encoder run takes its encoder's."""
     res: int = 64
+    """Image side in pixels; an encoder run takes its encoder's."""
     single_shape: bool = False
+    """The one-shape variant of the env; an encoder run takes its data's."""
     normalize: bool = False
     """Standardise latents with the frozen encoder's latent_stats (the paper does not)."""
     n_steps: int = 2048
@@ -56,12 +57,21 @@ class Config:
     device: str = "auto"
     """Where the encoder runs ("auto" = cuda when available); excluded from the id."""
 
+    def __post_init__(self) -> None:
+        check_fields(self, positive=("steps", "n_envs", "eval_every", "eval_episodes",
+                                     "checkpoint_every", "views", "res", "n_steps"),
+                     nonnegative=("seed",), choices={"env": ENV_NAMES, "state": (None, *STATES)})
+        if self.batch_size < 2 or self.seed >= 1000 or self.n_envs > 1000:
+            raise ConfigError(f"ppo: batch_size = {self.batch_size}, seed = {self.seed}, n_envs = "
+                              f"{self.n_envs}; valid: batch_size >= 2, seed < 1000 and n_envs <= "
+                              "1000 (disjoint env seeds)")  # fmt: skip
+
 
 PRESETS: dict[str, dict[str, Any]] = {
     "tiny": {"steps": 2048, "eval_every": 1024, "eval_episodes": 5, "checkpoint_every": 1024,
-             "n_steps": 256, "batch_size": 64},
-    "paper": {"steps": 1_000_000, "eval_every": 10_000, "eval_episodes": 30,
-              "checkpoint_every": 50_000},
+             "n_steps": 256},
+    "cpu": {"steps": 300_000, "eval_every": 30_000},
+    "paper": {},  # the defaults are the paper's
 }
 
 
@@ -69,88 +79,46 @@ def _res(x: Any) -> tuple[int, int]:
     return (int(x), int(x)) if isinstance(x, int | float) else (int(x[0]), int(x[1]))
 
 
-def method_label(state: str | None, meta: dict[str, Any] | None) -> str:
-    """The paper's name of a representation: the state kind's, or the frozen encoder's."""
-    if state is not None:
-        return {"keypoints": "Keypoints", "pose": "Pose", "random": "Random"}[state]
-    if meta is None:
-        raise ValueError("an encoder run needs the frozen encoder's encoder.json")
-    if "method" in meta:
-        return str(meta["method"])
-    from nerfrl.models import method_name
+def check(cfg: Config, inputs: dict[str, Path]) -> None:
+    """Before anything is built: the run can be what the config says."""
+    from nerfrl.models.records import EncoderInfo
 
-    return method_name(str(meta["encoder"]), str(meta["decoder"]))
+    encoder = inputs.get("encoder")
+    check_config(cfg, None if encoder is None else EncoderInfo.read(Path(encoder)).spec)
 
 
 def check_config(cfg: Config, spec: dict[str, Any] | None) -> None:
     """Fail early with a clear message when the run cannot be what the config says."""
-    if cfg.state is not None and cfg.state not in STATES:
-        raise ValueError(f"state must be one of {STATES} or None, got {cfg.state!r}")
     if cfg.state is None and spec is None:
-        raise ValueError("ppo needs an encoder input (--encoder ID) or a state kind (--state)")
+        raise ConfigError("ppo needs an encoder input (--encoder ID) or a state kind (--state)")
     if cfg.state is not None and spec is not None:
-        raise ValueError("give either an encoder or a state kind, not both")
-    if not 0 <= cfg.seed < 1000 or not 1 <= cfg.n_envs <= 1000:
-        raise ValueError("seed must be in [0, 1000) and n_envs in [1, 1000] (disjoint env seeds)")
+        raise ConfigError("give either an encoder or a state kind, not both")
     if spec is not None:
         want = {"env": cfg.env, "views": cfg.views, "res": _res(cfg.res)}
         have = {"env": spec.get("env"), "views": spec.get("views"), "res": _res(spec.get("res"))}
         bad = [f"{k}: config {want[k]} vs encoder {have[k]}" for k in want if want[k] != have[k]]
         if bad:
-            raise ValueError("ppo config does not match the encoder's input spec: "
+            raise ConfigError("ppo config does not match the encoder's input spec: "
                              + "; ".join(bad))
-
-
-def env_kwargs(cfg: Config) -> dict[str, Any]:
-    """Constructor keywords of the environment; pose implies the single-shape variant."""
-    single = cfg.single_shape or cfg.state == "pose"
-    return {"views": cfg.views, "res": cfg.res, "single_shape": single}
-
-
-def build_featurizer(cfg: Config, encoder_dir: Path | None, device: str,
-                     mask_transform: Any = None) -> Featurizer:
-    """The policy input of a run: frozen latents, or the state baseline's vector."""
-    import numpy as np
-
-    from nerfrl.rl.wrapper import EncoderFeatures, StateFeatures
-
-    if encoder_dir is None:
-        import nerfrl.envs
-
-        env = nerfrl.envs.make(cfg.env, **env_kwargs(cfg))
-        space = env.observation_space
-        env.close()
-        key = "keypoints" if cfg.state == "keypoints" else "state"
-        return StateFeatures(key, int(np.prod(space[key].shape)))
-    from nerfrl.models.frozen import FrozenEncoder
-
-    enc = FrozenEncoder.load(encoder_dir, device=device)
-    mean = std = None
-    if cfg.normalize:
-        stats = np.load(encoder_dir / "latent_stats.npz")
-        mean, std = stats["mean"].astype(np.float32), stats["std"].astype(np.float32)
-    return EncoderFeatures(enc, mean, std, mask_transform)
-
-
-def read_meta(encoder_dir: Path) -> dict[str, Any]:
-    """encoder.json of a freeze artifact (encoder, decoder, method, spec, ...), no weights."""
-    return json.loads((encoder_dir / "encoder.json").read_text())
 
 
 def run(cfg: Config, inputs: dict[str, Path], out_dir: Path) -> dict[str, float | int | str]:
     """Train (or, for state="random", only evaluate) and write the learning curve."""
+    from nerfrl.models.records import EncoderInfo
     from nerfrl.models.train import resolve_device
     from nerfrl.plots import plot_run
+    from nerfrl.rl.policy import PolicyInfo, env_kwargs, make_featurizer, method_label
     from nerfrl.rl.ppo import NerfrlEnvFn, TrainSettings, random_curve, train, write_curve
 
-    encoder_dir = Path(inputs["encoder"]).absolute() if "encoder" in inputs else None
-    meta = None if encoder_dir is None else read_meta(encoder_dir)
-    spec = None if meta is None else meta["spec"]
+    encoder_dir = Path(inputs["encoder"]) if "encoder" in inputs else None
+    meta = None if encoder_dir is None else EncoderInfo.read(encoder_dir)
+    spec = None if meta is None else meta.spec
     check_config(cfg, spec)
-    featurizer = build_featurizer(cfg, encoder_dir, str(resolve_device(cfg.device)))
-    env_fn = NerfrlEnvFn(cfg.env, tuple(sorted(env_kwargs(cfg).items())), featurizer.keys)
-    s = TrainSettings(cfg.steps, cfg.seed, cfg.eval_every, cfg.eval_episodes,
-                      cfg.checkpoint_every, cfg.n_steps, cfg.batch_size)
+    kwargs = env_kwargs(cfg.views, cfg.res, cfg.single_shape, cfg.state)
+    featurizer = make_featurizer(cfg.env, cfg.state, kwargs, encoder_dir,
+                                 str(resolve_device(cfg.device)), cfg.normalize)  # fmt: skip
+    env_fn = NerfrlEnvFn(cfg.env, tuple(sorted(kwargs.items())), featurizer.keys)
+    s = TrainSettings.of(cfg)
     if cfg.state == "random":
         result = random_curve(env_fn, featurizer, s, cfg.n_envs)
     else:
@@ -163,13 +131,9 @@ def run(cfg: Config, inputs: dict[str, Path], out_dir: Path) -> dict[str, float 
     (out_dir / "checkpoints.json").write_text(
         json.dumps([asdict(c) for c in result.checkpoints], indent=1))
     encoder = None if meta is None else {
-        "encoder": meta.get("encoder"), "decoder": meta.get("decoder"),
-        "spec": {k: v for k, v in meta["spec"].items() if k != "cameras"}}
-    info = {"config": asdict(cfg), "method": label, "encoder": encoder, "dim": featurizer.dim,
-            "env_kwargs": env_kwargs(cfg)}
-    (out_dir / "ppo.json").write_text(json.dumps(info, indent=1))
-    if encoder_dir is not None:
-        (out_dir / "encoder_ref.json").write_text(json.dumps({"path": str(encoder_dir)}))
+        "encoder": meta.encoder, "decoder": meta.decoder,
+        "spec": {k: v for k, v in meta.spec.items() if k != "cameras"}}
+    PolicyInfo(asdict(cfg), label, encoder, featurizer.dim, kwargs).write(out_dir)
     success = [p.success_rate for p in result.curve]
     return {"final_success": success[-1], "best_success": max(success),
             "final_return": result.curve[-1].mean_return, "steps": result.steps,

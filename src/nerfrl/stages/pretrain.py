@@ -9,6 +9,8 @@ import json
 from dataclasses import dataclass
 from pathlib import Path
 
+from nerfrl.errors import check_fields
+
 VERSION = 3  # 3: the representation report, best by loss-region PSNR, epochs=0 (2: BatchNorm)
 INPUTS: dict[str, str] = {"data": "collect"}
 SUMMARY: tuple[str, ...] = ("encoder", "decoder", "epochs", "rays", "samples")
@@ -57,6 +59,22 @@ class Config:
     seed: int = 0  # initialisation, batches, rays and the train/val split
     device: str = "auto"  # auto | cpu | cuda (not part of the artifact id)
 
+    def __post_init__(self) -> None:
+        from nerfrl.models import validate
+
+        check_fields(
+            self,
+            positive=("batch", "lr", "rays", "samples", "latent", "width", "depth", "hidden",
+                      "val_samples", "checkpoints", "grid"),
+            nonnegative=("epochs", "importance", "dilate", "freqs", "embed", "field_cube",
+                         "enc_res", "mask_weight", "warmup", "minutes", "curl_view",
+                         "report_every", "seed"),
+            fraction=("fg_fraction", "val_fraction"),
+            choices={"cnn": ("resnet18", "convnet"), "pool": ("mean", "flatten"),
+                     "condition": ("input", "every"), "balance": ("pixels", "objects")},
+        )  # fmt: skip
+        validate(self.encoder, self.decoder, self.norm)
+
 
 # tiny: a smoke test in minutes. cpu: what learns fastest on a 2-core CPU, measured (README,
 # "Making NeRF supervision learn"): a strided CNN on the full-resolution masked views with its
@@ -64,37 +82,30 @@ class Config:
 # silhouette term, lr 1e-3 with warm-up. paper: the authors' architecture and loss region.
 PRESETS: dict[str, dict[str, object]] = {
     "tiny": {"epochs": 3, "rays": 64, "samples": 16, "width": 64, "depth": 3, "grid": 8,
-             "enc_res": 32, "field_cube": 0.0, "fg_fraction": 0.8, "lr": 1e-3, "val_samples": 8,
+             "field_cube": 0.0, "fg_fraction": 0.8, "lr": 1e-3, "val_samples": 8,
              "checkpoints": (1, 2)},
     "cpu": {"epochs": 6, "batch": 12, "lr": 1e-3, "warmup": 200, "rays": 64, "samples": 32,
             "width": 128, "depth": 4, "freqs": 4, "condition": "every", "rgb_bias": 0.0,
             "cnn": "convnet", "pool": "flatten", "enc_res": 0, "norm": "group",
             "balance": "objects", "dilate": 10, "mask_weight": 1.0, "fg_fraction": 0.8,
-            "field_cube": 0.0, "grid": 16, "val_samples": 48, "report_every": 300,
+            "field_cube": 0.0, "grid": 16, "report_every": 300,
             "checkpoints": (1, 2, 4, 6),
             # ~28 (door) and ~20 (push, mug) training minutes on one core for collect's cpu
             # sizes (door, push: 8000; mug: 4000, whose epochs are half as long)
             "push": {"epochs": 4, "checkpoints": (1, 2, 4)},
             "mug": {"epochs": 8, "checkpoints": (2, 4, 8)}},
-    "paper": {"epochs": 100, "batch": 3, "lr": 1e-4, "samples": 100, "hierarchical": False,
-              "fg_fraction": 1.0, "grid": 40, "field_cube": 0.5, "latent": 64,
-              "cnn": "resnet18", "pool": "flatten", "enc_res": 0, "norm": "batch", "hidden": 128,
-              "width": 300, "depth": 3, "freqs": 0, "embed": 64, "condition": "input",
-              "sigma_bias": 0.0, "rgb_bias": 0.0, "rays": 1024,
-              "dilate": 10,  # the authors' 29 px at 180 px, at the 64 px the paper collect renders
-              "checkpoints": (10, 30, 100)},
+    # the defaults are the paper's; this adds what only the authors' code says
+    "paper": {"pool": "flatten", "enc_res": 0, "hidden": 128, "width": 300, "depth": 3,
+              "freqs": 0, "embed": 64, "sigma_bias": 0.0, "rgb_bias": 0.0,
+              "dilate": 10},  # the authors' 29 px at 180 px, at the 64 px the paper collect renders
 }  # fmt: skip
 
 
 def run(cfg: Config, inputs: dict[str, Path], out_dir: Path) -> dict:
-    """Train on inputs['data']; write checkpoints, loss curve, grids and data_ref.json."""
-    from nerfrl.models import validate
+    """Train on inputs['data']; write checkpoints, loss curve, grids and the report."""
     from nerfrl.models.data import load
     from nerfrl.models.train import train
 
-    validate(cfg.encoder, cfg.decoder, cfg.norm)
-    data_dir = Path(inputs["data"]).resolve()
-    (out_dir / "data_ref.json").write_text(json.dumps({"data": str(data_dir)}))
-    metrics = train(cfg, load(data_dir), out_dir)
+    metrics = train(cfg, load(Path(inputs["data"])), out_dir)
     (out_dir / "metrics.json").write_text(json.dumps(metrics, indent=1))
     return metrics

@@ -11,7 +11,9 @@ import math
 from dataclasses import dataclass
 from pathlib import Path
 
-VERSION = 1
+from nerfrl.errors import ConfigError, check_fields
+
+VERSION = 2  # 2: --mesh (surfaces from the density fields and their geometric accuracy)
 INPUTS: dict[str, str] = {"pretrain": "pretrain"}
 SUMMARY: tuple[str, ...] = ("sample", "orbit", "frames")
 
@@ -24,10 +26,18 @@ class Config:
     views: tuple[int, ...] = ()  # input views to render (empty: all)
     orbit: bool = True  # also an orbit GIF of novel views
     frames: int = 24  # orbit frames
+    mesh: bool = False  # also each object's surface (marching cubes), beside the true geometry
+    mesh_res: int = 64  # marching-cubes grid points per axis over the workspace box
+    geometry: int = 0  # held-out samples (one per episode) the geometric accuracy averages over
     device: str = "auto"  # auto | cpu | cuda (not part of the artifact id)
 
+    def __post_init__(self) -> None:
+        check_fields(self, positive=("frames",), nonnegative=("sample", "views", "geometry"))
+        if self.mesh_res < 8:
+            raise ConfigError(f"render: mesh_res = {self.mesh_res} is invalid; valid: >= 8")
 
-PRESETS: dict[str, dict[str, object]] = {"tiny": {"frames": 4}, "paper": {"frames": 24}}
+
+PRESETS: dict[str, dict[str, object]] = {"tiny": {"frames": 4}, "cpu": {}, "paper": {}}
 
 
 def orbit_cameras(camera, workspace, frames: int, res: tuple[int, int]):
@@ -35,7 +45,7 @@ def orbit_cameras(camera, workspace, frames: int, res: tuple[int, int]):
     vertical axis of the workspace centre, with its focal length. camera: [3, 4] -> [F, 3, 4]."""
     import torch
 
-    from nerfrl import nerf
+    from nerfrl.models import nerf
 
     p = camera.double() / camera[2, :3].double().norm()
     m0, m2 = p[0, :3], p[2, :3]
@@ -55,6 +65,25 @@ def orbit_cameras(camera, workspace, frames: int, res: tuple[int, int]):
     return torch.stack(cams)
 
 
+def check(cfg: Config, inputs: dict[str, Path]) -> None:
+    """Before anything is built: a NeRF decoder, and a sample and views the data has."""
+    import zarr
+
+    from nerfrl.models.decoders import DECODERS
+
+    info = json.loads((Path(inputs["pretrain"]) / "model.json").read_text())
+    if DECODERS[info["decoder"]].kind != "nerf":
+        nerfs = [k for k, d in DECODERS.items() if d.kind == "nerf"]
+        raise ConfigError(f"render needs a NeRF decoder ({', '.join(nerfs)}), "
+                          f"this artifact has {info['decoder']!r}")  # fmt: skip
+    images = zarr.open_group(Path(inputs["pretrain.data"]) / "data.zarr", mode="r")["images"]
+    n, v = images.shape[:2]
+    if not 0 <= cfg.sample < n:
+        raise ConfigError(f"render: sample = {cfg.sample} is out of range; valid: 0..{n - 1}")
+    if any(x >= v for x in cfg.views):
+        raise ConfigError(f"render: views = {list(cfg.views)}; valid: 0..{v - 1}")
+
+
 def run(cfg: Config, inputs: dict[str, Path], out_dir: Path) -> dict:
     """Write views.png (rows: input, composed, each object) and orbit.gif/orbit.png."""
     import numpy as np
@@ -62,25 +91,15 @@ def run(cfg: Config, inputs: dict[str, Path], out_dir: Path) -> dict:
     from PIL import Image
 
     from nerfrl.models.data import load, to_batch
-    from nerfrl.models.decoders import DECODERS
     from nerfrl.models.train import load_checkpoint, resolve_device, set_threads
 
     set_threads()
     pre = Path(inputs["pretrain"])
-    info = json.loads((pre / "model.json").read_text())
-    if DECODERS[info["decoder"]].kind != "nerf":
-        nerfs = [k for k, d in DECODERS.items() if d.kind == "nerf"]
-        raise ValueError(f"render needs a NeRF decoder ({', '.join(nerfs)}), "
-                         f"this artifact has {info['decoder']!r}")  # fmt: skip
-    data_dir = Path(inputs["data"]) if "data" in inputs else None
-    if data_dir is None:
-        data_dir = Path(json.loads((pre / "data_ref.json").read_text())["data"])
+    data_dir = Path(inputs["pretrain.data"])
     device = resolve_device(cfg.device)
     model, _, epoch = load_checkpoint(pre, "best")
     model = model.to(device)
     ds = load(data_dir)
-    if not 0 <= cfg.sample < len(ds.images):
-        raise ValueError(f"sample {cfg.sample} out of range; valid: 0..{len(ds.images) - 1}")
     views = list(cfg.views) or list(range(ds.spec.views))
     batch = to_batch(ds, np.array([cfg.sample]), device)
     res = ds.spec.res
@@ -111,4 +130,59 @@ def run(cfg: Config, inputs: dict[str, Path], out_dir: Path) -> dict:
                          duration=80, loop=0)  # fmt: skip
             Image.fromarray(np.concatenate(list(frames), 0)).save(out_dir / "orbit.png")
             n_frames = len(imgs)
-    return {"epoch": epoch, "views": len(views), "frames": n_frames, "objects": int(z.shape[1])}
+    metrics = {"epoch": epoch, "views": len(views), "frames": n_frames, "objects": int(z.shape[1])}
+    if cfg.mesh:
+        metrics |= meshes(cfg, model.decoder, model.encoder, ds, pre, out_dir)
+    return metrics
+
+
+def meshes(cfg: Config, decoder, encoder, ds, pre: Path, out_dir: Path) -> dict:  # noqa: ANN001
+    """Surfaces of the sample's latents (meshes/, mesh.png beside the truth) and the geometric
+    accuracy of the sample and, given cfg.geometry, of that many held-out samples."""
+    import numpy as np
+    import torch
+
+    import nerfrl.envs
+    from nerfrl.envs.geometry import ObjectGeometry, sample_geometry
+    from nerfrl.models import mesh
+    from nerfrl.models.data import split, to_batch
+
+    if ds.shape_params is None or ds.state is None or ds.keypoints is None:
+        raise ConfigError("--mesh needs a dataset collected from an env (shapes, state, keypoints)")
+    env = nerfrl.envs.make(ds.spec.env, views=ds.spec.views, res=ds.spec.res)
+    objects = list(ds.spec.objects) if encoder.m_lat > 1 else ["scene"]
+
+    def truth(i: int) -> dict[str, ObjectGeometry]:
+        geo = sample_geometry(env, ds.shape_params[i], ds.state[i], ds.keypoints[i])
+        if len(objects) == 1:  # a global latent: one solid of every object
+            return {"scene": ObjectGeometry("scene", [p for g in geo.values() for p in g.parts])}
+        return geo
+
+    @torch.no_grad()
+    def latents(idx: np.ndarray) -> torch.Tensor:
+        b = to_batch(ds, idx, next(decoder.parameters()).device)
+        return encoder(b.images, b.masks, b.cameras).cpu()
+
+    decoder = decoder.cpu()
+    z = latents(np.array([cfg.sample]))
+    ex = mesh.extract(decoder, z[0], objects, cfg.mesh_res)
+    listing = mesh.write_meshes(ex, out_dir / "meshes")
+    gt = truth(cfg.sample)
+    mesh.plot_meshes(ex, gt, ds.cameras[cfg.sample], ds.spec.res, out_dir / "mesh.png")
+    out: dict[str, float | int] = {
+        "watertight": sum(bool(m["watertight"]) for m in listing.values())}
+    for name, surface in ex.objects.items():
+        one = mesh.object_metrics(surface, gt[name], ex.grid)
+        out |= {f"sample_{k}_{name}": v for k, v in one.items()}
+    if cfg.geometry:
+        saved = json.loads((pre / "config.json").read_text())
+        _, val = split(ds.episode, saved["val_fraction"], saved["seed"])
+        first = np.unique(ds.episode[val], return_index=True)[1][: cfg.geometry]
+        idx = val[np.sort(first)]
+        report = mesh.geometry_report(decoder, latents(idx), [truth(int(i)) for i in idx],
+                                      objects, cfg.mesh_res)  # fmt: skip
+        (out_dir / "geometry.json").write_text(json.dumps(
+            {"samples": idx.tolist(), "mesh_res": cfg.mesh_res, **report}, indent=1))
+        out |= {"geometry_samples": len(idx), **report}
+    env.close()
+    return out

@@ -2,12 +2,39 @@
 
 from __future__ import annotations
 
+from typing import Protocol
+
 import torch
 from torch import Tensor, nn
 from torch.nn import functional as F
 
-from nerfrl import nerf
+from nerfrl.models import nerf
 from nerfrl.models.data import Batch
+
+
+class FieldConfig(Protocol):
+    """The pretrain Config fields that shape the field (their defaults and docs live there)."""
+
+    width: int
+    depth: int
+    freqs: int
+    condition: str
+    sigma_bias: float
+    rgb_bias: float
+    embed: int
+
+
+class NerfConfig(FieldConfig, Protocol):
+    """... and those that shape the decoder's rays and loss."""
+
+    rays: int
+    samples: int
+    hierarchical: bool
+    importance: int
+    fg_fraction: float
+    dilate: int
+    balance: str
+    mask_weight: float
 
 CONDITIONS = ("input", "every")
 BALANCES = ("pixels", "objects")
@@ -26,30 +53,22 @@ class LatentField(nn.Module):
     `sigma_bias`, colour sigmoid(`rgb_bias`).
     """
 
-    def __init__(
-        self,
-        latent: int,
-        width: int = 256,
-        depth: int = 8,
-        freqs: int = 6,
-        condition: str = "input",
-        sigma_bias: float = -3.0,
-        rgb_bias: float = -3.0,
-        embed: int = 0,
-    ) -> None:
+    def __init__(self, latent: int, cfg: FieldConfig) -> None:
         super().__init__()
-        if condition not in CONDITIONS:
-            raise ValueError(f"unknown condition {condition!r}; valid: {', '.join(CONDITIONS)}")
-        self.freqs, self.width = freqs, width
-        d_x = 3 * (1 + 2 * freqs)
+        if cfg.condition not in CONDITIONS:
+            raise ValueError(f"unknown condition {cfg.condition!r}; "
+                             f"valid: {', '.join(CONDITIONS)}")  # fmt: skip
+        self.freqs, self.width, width, embed = cfg.freqs, cfg.width, cfg.width, cfg.embed
+        d_x = 3 * (1 + 2 * cfg.freqs)
         self.embed = nn.Sequential(nn.Linear(d_x, embed), nn.ReLU()) if embed else nn.Identity()
         self.inp = nn.Linear(embed or d_x, width)
-        self.every = condition == "every"
-        self.lat = nn.Linear(latent, width * (depth if self.every else 1), bias=False)
-        self.hidden = nn.ModuleList(nn.Linear(width, width) for _ in range(depth - 1))
+        self.every = cfg.condition == "every"
+        self.lat = nn.Linear(latent, width * (cfg.depth if self.every else 1), bias=False)
+        self.hidden = nn.ModuleList(nn.Linear(width, width) for _ in range(cfg.depth - 1))
         self.out = nn.Linear(width, 4)
+        s, c = cfg.sigma_bias, cfg.rgb_bias
         with torch.no_grad():
-            self.out.bias.copy_(torch.tensor([sigma_bias, rgb_bias, rgb_bias, rgb_bias]))
+            self.out.bias.copy_(torch.tensor([s, c, c, c]))
 
     def forward(self, x: Tensor, z: Tensor) -> tuple[Tensor, Tensor]:
         """x: [B, P, 3] normalised to [-1, 1]; z: [B, m, k] -> sigma [B, m, P], rgb [B, m, P, 3]."""
@@ -84,44 +103,22 @@ class NerfDecoder(nn.Module):
 
     reconstructs = True
 
-    def __init__(
-        self,
-        latent: int,
-        res: tuple[int, int] | list[int],
-        workspace: list[list[float]],
-        rays: int = 1024,
-        samples: int = 100,
-        hierarchical: bool = False,
-        importance: int = 0,
-        fg_fraction: float = 1.0,
-        dilate: int = 2,
-        width: int = 256,
-        depth: int = 8,
-        freqs: int = 6,
-        chunk: int = 2048,
-        condition: str = "input",
-        sigma_bias: float = -3.0,
-        rgb_bias: float = -3.0,
-        balance: str = "pixels",
-        mask_weight: float = 0.0,
-        embed: int = 0,
-    ) -> None:
+    def __init__(self, latent: int, res: tuple[int, int] | list[int],
+                 workspace: list[list[float]], cfg: NerfConfig, chunk: int = 2048) -> None:
         super().__init__()
-        if balance not in BALANCES:
-            raise ValueError(f"unknown balance {balance!r}; valid: {', '.join(BALANCES)}")
+        if cfg.balance not in BALANCES:
+            raise ValueError(f"unknown balance {cfg.balance!r}; valid: {', '.join(BALANCES)}")
         self.res = (int(res[0]), int(res[1]))
-        self.rays, self.samples, self.chunk = rays, samples, chunk
-        self.hierarchical, self.importance = hierarchical, importance or samples
-        self.fg_fraction, self.dilate = fg_fraction, dilate
-        self.balance, self.mask_weight = balance, mask_weight
+        self.rays, self.samples, self.chunk = cfg.rays, cfg.samples, chunk
+        self.hierarchical, self.importance = cfg.hierarchical, cfg.importance or cfg.samples
+        self.fg_fraction, self.dilate = cfg.fg_fraction, cfg.dilate
+        self.balance, self.mask_weight = cfg.balance, cfg.mask_weight
         ws = torch.tensor(workspace, dtype=torch.float32)
         self.register_buffer("lo", ws[0])
         self.register_buffer("hi", ws[1])
         extent = float((ws[1] - ws[0]).max())
         self.sigma_scale = 10.0 / extent  # softplus(0) ~ opacity 1 - e^-7 across the box
-        self.field = LatentField(
-            latent, width, depth, freqs, condition, sigma_bias, rgb_bias, embed
-        )
+        self.field = LatentField(latent, cfg)
 
     def query(self, points: Tensor, z: Tensor) -> tuple[Tensor, Tensor]:
         """points [B, R, S, 3] world; z [B, m, k] -> sigma [B, m, R, S], rgb [B, m, R, S, 3]."""

@@ -7,7 +7,7 @@ from torch import Tensor, nn
 from torch.nn import functional as F
 
 from nerfrl.models.encoders.image import select_masks
-from nerfrl.nerf import project
+from nerfrl.models.nerf import project
 
 
 def workspace_grid(workspace: Tensor, n: int) -> Tensor:

@@ -1,7 +1,8 @@
 """NeRF building blocks as pure tensor functions: rays, box clipping, samplers, encoding, rendering.
 
-Camera convention (CONTRACT.md): P = K [R | t] maps world points to `depth * (col, row, 1)`;
-pixel (r, c) has its centre at (c + 0.5, r + 0.5). Rays are derived from P alone.
+Camera convention (README, "The artifact store"): P = K [R | t] maps world points to
+`depth * (col, row, 1)`; pixel (r, c) has its centre at (c + 0.5, r + 0.5). Rays are derived from
+P alone.
 """
 
 from __future__ import annotations

@@ -1,11 +1,11 @@
-"""Rendering maths against closed forms, and the camera convention of CONTRACT.md."""
+"""Rendering maths against closed forms, and the camera convention of the README."""
 
 import math
 
 import pytest
 import torch
 
-from nerfrl import nerf
+from nerfrl.models import nerf
 
 
 def slab_rays(n: int) -> tuple[torch.Tensor, torch.Tensor]:

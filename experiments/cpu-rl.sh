@@ -1,0 +1,46 @@
+#!/usr/bin/env bash
+# RL on the encoders of the representation study (experiments/cpu-representation.sh, which this
+# reruns, reusing the store): PPO (`--preset cpu`: 300k steps, 30 test rollouts every 30k) on
+# NeRF-RL comp.+image with latents standardised by the dataset statistics (`--normalize`), then
+# the controls for CONTROL_STEPS: the untrained encoder and the comp. conv. autoencoder trained
+# for the same minutes (both standardised: their latents vary 15-30x less than the NeRF's), and
+# the NeRF unstandardised. Two lanes, each pinned to one core, take runs from one queue in that
+# order; finished runs are reused, so a rerun only adds what is missing. Then `nerfrl compare`
+# writes the figure and the IQM table to docs/results/ENV/rl.
+#   [SEEDS="0 1 2"] [CONTROL_SEEDS="0"] [CONTROL_STEPS=150000] experiments/cpu-rl.sh [ENV]
+# NERF, CONV or UNTRAINED=<freeze id> use that frozen encoder instead of (re)building it.
+set -euo pipefail
+NERFRL=${NERFRL:-.venv/bin/nerfrl}
+env=${1:-door}
+pin() { OMP_NUM_THREADS=1 taskset -c "$1" "${@:2}"; }
+data=$($NERFRL collect "$env" --preset cpu --seed 0)
+other=$($NERFRL collect "$env" --n 1000 --seed 1)
+common=(--data "$data" --encoder image --preset cpu)
+freeze() { $NERFRL freeze --from "$($NERFRL pretrain "${common[@]}" "$@")" --probe-data "$other"; }
+nerf=${NERF:-$(freeze --decoder comp-nerf)}
+conv=${CONV:-$(freeze --decoder comp-conv --lr 1e-4 --warmup 0 --epochs 1000 --minutes 30)}
+untrained=${UNTRAINED:-$(freeze --decoder comp-nerf --epochs 0)}
+runs=()
+for s in ${SEEDS:-0 1 2}; do runs+=("--encoder $nerf --normalize --seed $s"); done
+control=(--steps "${CONTROL_STEPS:-150000}")
+for s in ${CONTROL_SEEDS:-0}; do
+  runs+=("--encoder $untrained --normalize --seed $s ${control[*]}"
+         "--encoder $conv --normalize --seed $s ${control[*]}"
+         "--encoder $nerf --no-normalize --seed $s ${control[*]}")
+done
+queue=$(mktemp)
+printf '%s\n' "${runs[@]}" > "$queue"
+take() { flock "$queue" bash -c 'head -n 1 "$0"; sed -i 1d "$0"' "$queue"; }
+lane() {  # core $1 runs the queue's next run until the queue is empty
+  while run=$(take) && [ -n "$run" ]; do
+    # shellcheck disable=SC2086
+    pin "$1" $NERFRL ppo $run --preset cpu 2> "/tmp/nerfrl-rl-$env-$1-$SECONDS.log"
+  done
+}
+lane 0 > "$queue.0" & lane 1 > "$queue.1" &
+wait
+mapfile -t ids < <(cat "$queue.0" "$queue.1")
+state=(--env "$env" --preset cpu)
+ids+=("$($NERFRL ppo --state keypoints "${state[@]}")" "$($NERFRL ppo --state random "${state[@]}")")
+mkdir -p "docs/results/$env/rl"
+$NERFRL compare "${ids[@]}" --preset cpu --out "docs/results/$env/rl"

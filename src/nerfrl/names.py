@@ -1,0 +1,52 @@
+"""The project's one table of names: environments and the paper's methods (Table 1 and the
+state baselines), with the colour of each in the paper's figures. Light on purpose (no torch, no
+mujoco), so the CLI and experiment planning check names without importing either."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+ENV_NAMES: tuple[str, ...] = ("mug", "push", "door")
+"""== nerfrl.envs.ENVS keys (a test holds them equal)."""
+
+
+@dataclass(frozen=True)
+class Method:
+    """A representation PPO can learn on: a learned encoder (encoder + decoder of pretrain) or a
+    state kind of the ppo stage."""
+
+    label: str  # the paper's name, used in figures and tables
+    colour: tuple[int, int, int]  # RGB of the paper's legends (Pose, Random: ours)
+    encoder: str | None = None
+    decoder: str | None = None
+    state: str | None = None
+
+
+METHODS: dict[str, Method] = {
+    "comp+field": Method("NeRF-RL comp.+field", (255, 43, 10), "field", "comp-nerf"),
+    "comp+image": Method("NeRF-RL comp.+image", (36, 168, 87), "image", "comp-nerf"),
+    "global+image": Method("NeRF-RL global+image", (8, 75, 131), "image", "global-nerf"),
+    "conv-c": Method("Conv. Autoencoder, c", (14, 149, 148), "image", "comp-conv"),
+    "conv-g": Method("Conv. Autoencoder, g", (176, 176, 176), "image", "global-conv"),
+    "curl": Method("CURL", (114, 61, 70), "image", "curl"),
+    "multi-curl": Method("Multi-CURL", (96, 153, 45), "field", "multi-curl"),
+    "keypoints": Method("Keypoints", (243, 167, 18), state="keypoints"),
+    "pose": Method("Pose", (148, 103, 189), state="pose"),
+    "random": Method("Random", (0, 0, 0), state="random"),
+}
+"""Experiment-file name -> method."""
+
+STATES: tuple[str, ...] = tuple(m.state for m in METHODS.values() if m.state)
+
+
+def method_label(encoder: str, decoder: str) -> str:
+    """The paper's name of an encoder/decoder pair (else 'decoder+encoder')."""
+    for m in METHODS.values():
+        if (m.encoder, m.decoder) == (encoder, decoder):
+            return m.label
+    return f"{decoder}+{encoder}"
+
+
+def state_label(state: str) -> str:
+    """The paper's name of a state kind ("keypoints" -> "Keypoints")."""
+    return next(m.label for m in METHODS.values() if m.state == state)

@@ -1,0 +1,31 @@
+"""Presets are data: validated overrides of each stage's Config, never restating a default, and
+every stage has the same three (`--preset` means the same on every command)."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import pytest
+
+from nerfrl import stages
+from nerfrl.names import ENV_NAMES
+
+
+@pytest.mark.parametrize("name", list(stages.STAGES))
+def test_presets_override_fields_with_valid_values_only(name: str) -> None:
+    stage = stages.load(name)
+    assert set(stage.presets) == {"tiny", "cpu", "paper"}
+    defaults = {f.name: f.default for f in dataclasses.fields(stage.config)}
+    for preset, entry in stage.presets.items():
+        flat = {}
+        for key, value in entry.items():
+            if isinstance(value, dict):  # a per-env block
+                assert key in ENV_NAMES, (preset, key)
+                flat |= {f"{key}.{k}": (k, v) for k, v in value.items()}
+            else:
+                flat[key] = (key, value)
+        for where, (field, value) in flat.items():
+            assert field in defaults, (preset, where)
+            assert value != defaults[field], f"{name} {preset}: {where} restates the default"
+        for env in ENV_NAMES:  # builds, so every value passes the Config's range checks
+            stage.make_config(preset, env=env)
