@@ -4,10 +4,11 @@
 # NeRF-RL comp.+image with latents standardised by the dataset statistics (`--normalize`), then
 # the controls for CONTROL_STEPS: the untrained encoder and the comp. conv. autoencoder trained
 # for the same minutes (both standardised: their latents vary 15-30x less than the NeRF's), and
-# the NeRF unstandardised. Two lanes, each pinned to one core, take runs from one queue in that
-# order; finished runs are reused, so a rerun only adds what is missing. Then `nerfrl compare`
-# writes the figure and the IQM table to docs/results/ENV/rl.
-#   [SEEDS="0 1 2"] [CONTROL_SEEDS="0"] [CONTROL_STEPS=150000] experiments/cpu-rl.sh [ENV]
+# the NeRF unstandardised, then expert keypoints and random actions as reference lines. Two
+# lanes, each pinned to one core, take runs from one queue in that order; finished runs are
+# reused, so a rerun only adds what is missing. Then `nerfrl compare` writes the figure and the
+# IQM table to docs/results/ENV/rl.
+#   [SEEDS="0 1 2"] [CONTROL_SEEDS="0"] [CONTROL_STEPS=120000] experiments/cpu-rl.sh [ENV]
 # NERF, CONV or UNTRAINED=<freeze id> use that frozen encoder instead of (re)building it.
 set -euo pipefail
 NERFRL=${NERFRL:-.venv/bin/nerfrl}
@@ -22,12 +23,13 @@ conv=${CONV:-$(freeze --decoder comp-conv --lr 1e-4 --warmup 0 --epochs 1000 --m
 untrained=${UNTRAINED:-$(freeze --decoder comp-nerf --epochs 0)}
 runs=()
 for s in ${SEEDS:-0 1 2}; do runs+=("--encoder $nerf --normalize --seed $s"); done
-control=(--steps "${CONTROL_STEPS:-150000}")
+control=(--steps "${CONTROL_STEPS:-120000}")
 for s in ${CONTROL_SEEDS:-0}; do
   runs+=("--encoder $untrained --normalize --seed $s ${control[*]}"
          "--encoder $conv --normalize --seed $s ${control[*]}"
          "--encoder $nerf --no-normalize --seed $s ${control[*]}")
 done
+runs+=("--state keypoints --env $env" "--state random --env $env")  # the reference lines
 queue=$(mktemp)
 printf '%s\n' "${runs[@]}" > "$queue"
 take() { flock "$queue" bash -c 'head -n 1 "$0"; sed -i 1d "$0"' "$queue"; }
@@ -40,7 +42,5 @@ lane() {  # core $1 runs the queue's next run until the queue is empty
 lane 0 > "$queue.0" & lane 1 > "$queue.1" &
 wait
 mapfile -t ids < <(cat "$queue.0" "$queue.1")
-state=(--env "$env" --preset cpu)
-ids+=("$($NERFRL ppo --state keypoints "${state[@]}")" "$($NERFRL ppo --state random "${state[@]}")")
 mkdir -p "docs/results/$env/rl"
 $NERFRL compare "${ids[@]}" --preset cpu --out "docs/results/$env/rl"

@@ -14,7 +14,8 @@ from tests.conftest import PPO, run_cli
 CASES: list[tuple[tuple[str, ...], str]] = [
     (("collect", "cartpole"), "valid: mug, push, door"),
     (("collect", "push", "--n", "0"), "n = 0 is invalid; valid: > 0"),
-    (("collect", "push", "--res", "-4"), "res = -4"),
+    (("collect", "push", "--res", "-4"), "res = '-4' is invalid; valid: a side (64) or height"),
+    (("collect", "push", "--res", "150x0"), "res = (150, 0) is invalid; valid: > 0"),
     (("collect", "push", "--workers", "0"), "workers = 0"),
     (("collect", "push", "--seed", "-1"), "seed = -1 is invalid; valid: >= 0"),
     (("collect", "push", "--preset", "huge"), "unknown preset 'huge' for collect; valid: tiny"),
@@ -37,6 +38,7 @@ CASES: list[tuple[tuple[str, ...], str]] = [
     (("freeze", "--from", "{pretrain}", "--probe-fit", "0"), "probe_fit = 0"),
     (("render", "{pretrain}", "--sample", "999"), "sample = 999 is out of range; valid: 0..11"),
     (("render", "{pretrain}", "--views", "7"), "views = [7]; valid: 0..3"),
+    (("render", "{pretrain}", "--mesh", "--mesh-res", "4"), "mesh_res = 4 is invalid; valid: >= 8"),
     (("render", "{collect}"), "is a collect artifact; expected a pretrain one"),
     (("ppo", "--encoder", "{freeze}", "--steps", "0"), "steps = 0 is invalid; valid: > 0"),
     (("ppo", "--encoder", "{freeze}", "--batch-size", "1"), "batch_size >= 2"),

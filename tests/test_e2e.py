@@ -134,3 +134,27 @@ def test_ppo_takes_a_pretrain_artifact_and_freezes_it_through_the_store(
     again = cli(store, "ppo", "--encoder", pre.id[:8], *PPO, "--seed", "3")  # reused, frozen once
     assert again == policy.id and len(Store(store).artifacts("freeze")) == 2
     assert cli(store, "compare")
+
+
+@pytest.mark.slow
+def test_non_square_images_end_to_end(tmp_path: Path) -> None:
+    """`--res HxW` through collect, pretrain (native resolution), freeze, render, ppo, eval."""
+    store = tmp_path / "store"
+    store.mkdir()
+    data = cli(store, "collect", "door", "--n", "12", "--res", "24x32", "--workers", "1")
+    s = Store(store)
+    assert s.find("collect", data).manifest["params"]["res"] == [24, 32]
+    pre = cli(store, "pretrain", "--data", data[:8], "--epochs", "1", "--rays", "16",
+              "--samples", "8", "--enc-res", "0", "--cnn", "convnet", "--pool", "flatten")
+    frozen = cli(store, "freeze", "--from", pre[:8], "--checkpoint", "last")
+    assert json.loads((s.find("freeze", frozen).path / "encoder.json").read_text())["spec"][
+        "res"] == [24, 32]
+    rendered = cli(store, "render", pre[:8], "--no-orbit")
+    with Image.open(s.find("render", rendered).path / "views.png") as views:
+        assert views.size == (4 * 32, 4 * 24)  # 4 views wide; input, composed, 2 objects high
+    policy = cli(store, "ppo", "--encoder", frozen[:8], *PPO)
+    assert s.find("ppo", policy).manifest["params"]["res"] == [24, 32]
+    evaluated = cli(store, "eval", "--policy", policy[:8], "--episodes", "1", "--video", "1")
+    gif = next(s.find("eval", evaluated).path.glob("videos/*.gif"))
+    with Image.open(gif) as g:
+        assert g.size == (4 * 32, 2 * 24)

@@ -20,7 +20,7 @@ from rich.table import Table
 from rich.tree import Tree
 
 from nerfrl import stages
-from nerfrl.errors import UserError
+from nerfrl.errors import UserError, as_res, parse_res
 from nerfrl.flags import with_config_flags
 from nerfrl.stages import ConfigError, Stage
 from nerfrl.store import Artifact, Store, StoreError, dir_size, resolve_root
@@ -123,9 +123,12 @@ DeviceOpt = Annotated[str, typer.Option(help="auto, cpu or cuda.")]
 
 
 @app.command()
-@with_config_flags(stage_config("collect"), skip=("env",))
+@with_config_flags(stage_config("collect"), skip=("env", "res"))
 def collect(
     env: Annotated[str, typer.Argument(help="Environment: mug, push or door.")],
+    res: Annotated[
+        str | None, typer.Option(help="Image side (64) or height x width (150x200).")
+    ] = None,
     preset: Annotated[str, typer.Option(help=PRESET_HELP.format(stage="collect"))] = "tiny",
     as_json: JsonOpt = False,
     **overrides: Any,
@@ -133,7 +136,8 @@ def collect(
     """Render an offline multi-view dataset (images, masks, cameras) of ENV; every field of the
     collect config is a flag, `--preset` fills the rest."""
     stage = stages.load("collect")
-    cfg = stage.make_config(preset, env=env, **overrides)
+    cfg = stage.make_config(preset, env=env, res=None if res is None else parse_res(res),
+                            **overrides)  # fmt: skip
     _run(stage, cfg, {}, as_json)
 
 
@@ -284,8 +288,8 @@ def _encoder_spec(a: Artifact) -> dict[str, Any]:
         spec = dict(EncoderInfo.read(a.path).spec)
     except (OSError, json.JSONDecodeError, TypeError) as e:
         raise StoreError(f"frozen encoder {a.short} has no readable encoder.json ({e})") from e
-    if isinstance(spec.get("res"), list):
-        spec["res"] = spec["res"][0]
+    if "res" in spec:
+        spec["res"] = as_res(spec["res"])
     return spec
 
 

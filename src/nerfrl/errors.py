@@ -72,3 +72,23 @@ def check_device(device: str, where: str = "device") -> None:
         if index and int(index) >= torch.cuda.device_count():
             raise ConfigError(f"{where}: device = {device!r}: this machine has "
                               f"{torch.cuda.device_count()} CUDA devices")  # fmt: skip
+
+
+def parse_res(text: str) -> int | tuple[int, int]:
+    """'64' -> 64 (a square side), '150x200' -> (150, 200) (height x width)."""
+    parts = text.lower().split("x")
+    if len(parts) in (1, 2) and all(p.strip().isdigit() for p in parts):
+        sizes = tuple(int(p) for p in parts)
+        return sizes[0] if len(sizes) == 1 or sizes[0] == sizes[1] else (sizes[0], sizes[1])
+    raise ConfigError(f"res = {text!r} is invalid; valid: a side (64) or height x width (150x200)")
+
+
+def as_res(value: Any) -> int | tuple[int, int]:
+    """A config's resolution in its one form: an int for a square, else (height, width)."""
+    if isinstance(value, str):
+        return parse_res(value)
+    if isinstance(value, list | tuple):
+        h, w = (int(v) for v in value)
+        return h if h == w else (h, w)
+    return int(value)
+

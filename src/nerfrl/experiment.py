@@ -122,6 +122,9 @@ def expand(exp: Experiment) -> Plan:
         s = stages.load(stage)
         section = dict(exp.overrides.get(stage, {}))
         cfg = s.make_config(exp.preset, env=env, **{**section, **params})
+        if stage == "collect":  # the plan shows what a dataset costs
+            h, w = cfg.size
+            label = f"{label}: {cfg.n} samples x {cfg.views} views at {h}x{w}"
         node = Node(stage, cfg, dict(inputs or {}), label)
         return nodes.setdefault(node.id, node)
 

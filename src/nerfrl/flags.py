@@ -59,7 +59,7 @@ def with_config_flags(config: type, skip: tuple[str, ...] = ()) -> Callable[...,
             if f.name in taken:
                 continue
             tp = _option_type(hints[f.name])
-            help_ = f"{docs.get(f.name, f.name)} (default: {f.default})"
+            help_ = f"{docs.get(f.name, f.name)} (config default: {f.default}; presets may set it)"
             option = typer.Option(help=help_, show_default=False)
             extra.append(inspect.Parameter(f.name, inspect.Parameter.KEYWORD_ONLY, default=None,
                                            annotation=Annotated[tp, option]))  # fmt: skip

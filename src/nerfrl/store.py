@@ -245,11 +245,15 @@ class Store:
         fn: Callable[[Path], Mapping[str, Any]],
         runtime: Mapping[str, Any] | None = None,
         extra: Mapping[str, Any] | None = None,
+        resumable: bool = False,
     ) -> BuildResult:
         """Return the artifact for this computation, running ``fn(tmp_dir)`` only if it is absent.
 
         ``runtime`` (device, workers, ...) is recorded but, by design, not part of the id;
         ``extra`` adds top-level manifest fields (e.g. the env an artifact descends from).
+        ``resumable``: the work folder is ``.tmp/<id>-resume`` and survives a failed or killed
+        build, so the next build of the same id finds the finished part of its work there (the
+        stage decides what it may reuse); ``gc`` clears it once nobody builds that id.
         """
         input_ids = {slot: a.id for slot, a in inputs.items()}
         id = artifact_id(stage, version, params, input_ids)
@@ -260,8 +264,8 @@ class Store:
             if (done := self.find(stage, id)) is not None:
                 return BuildResult(done, True)
             self.tmp.mkdir(parents=True, exist_ok=True)
-            work = self.tmp / f"{id}-{secrets.token_hex(4)}"
-            work.mkdir()
+            work = self.tmp / (f"{id}-resume" if resumable else f"{id}-{secrets.token_hex(4)}")
+            work.mkdir(exist_ok=resumable)
             (work / ".owner").write_text(
                 canonical_json({"pid": os.getpid(), "host": socket.gethostname()})
             )
@@ -292,7 +296,8 @@ class Store:
                 os.rename(work, final)
                 _fsync_dir(final.parent)
             except BaseException:
-                shutil.rmtree(work, ignore_errors=True)
+                if not resumable:
+                    shutil.rmtree(work, ignore_errors=True)
                 raise
         return BuildResult(Artifact(stage, id, final), False)
 

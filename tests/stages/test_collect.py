@@ -101,6 +101,11 @@ def test_validation_and_presets() -> None:
     with pytest.raises(ValueError, match="n = 0 is invalid; valid: > 0"):
         Config(n=0)
     assert {f.name for f in dataclasses.fields(Config)} >= {"env", "n", "workers", "seed"}
+    # a square is an int (so the ids of square datasets did not change); else (height, width)
+    assert Config(res=(64, 64)).res == 64 and Config(res=[150, 200]).res == (150, 200)
+    assert Config(res=(150, 200)).size == (150, 200) and Config(res=48).size == (48, 48)
+    with pytest.raises(ValueError, match=r"res = \(0, 20\) is invalid; valid: > 0"):
+        Config(res=(0, 20))
     assert collect.SUMMARY == ("env", "n", "views", "res", "seed") and collect.INPUTS == {}
     for preset in collect.PRESETS.values():
         assert sorted(preset) == sorted(collect.ENV_NAMES)
@@ -115,3 +120,39 @@ def test_import_is_light() -> None:
             "print('mujoco' in sys.modules, 'torch' in sys.modules)")
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
     assert out.stdout.split() == ["False", "False"]
+
+
+@pytest.mark.slow
+def test_a_killed_collect_resumes_with_the_same_bytes_and_id(tmp_path: Path) -> None:
+    """Kill a collect after its first shards, rerun it: the finished shards are reused and the
+    dataset equals an uninterrupted run's, byte for byte, under the same id."""
+    import os
+    import signal
+    import time
+
+    from nerfrl.store import Store
+    from tests.conftest import cli
+
+    args = ("collect", "push", "--n", str(16 * collect.SHARD), "--res", "16", "--workers", "1")
+    killed = tmp_path / "killed"
+    killed.mkdir()
+    env = {**os.environ, "MUJOCO_GL": os.environ.get("MUJOCO_GL", "egl")}
+    proc = subprocess.Popen([sys.executable, "-m", "nerfrl", "--store", str(killed), *args],
+                            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, env=env)
+    deadline = time.time() + 120
+    while time.time() < deadline and not list(killed.glob(".tmp/*-resume/shards/shard_*[0-9].npz")):
+        time.sleep(0.02)
+    os.kill(proc.pid, signal.SIGKILL)
+    proc.wait()
+    left = list(killed.glob(".tmp/*-resume/shards/shard_*[0-9].npz"))
+    assert left and not Store(killed).artifacts(), "killed before the first shard or after the end"
+    resumed = cli(killed, *args)
+    whole = tmp_path / "whole"
+    whole.mkdir()
+    assert cli(whole, *args) == resumed
+    a, b = Store(killed).find("collect", resumed), Store(whole).find("collect", resumed)
+    assert 1 <= a.manifest["metrics"]["shards_reused"] < 16 == a.manifest["metrics"]["shards"]
+    assert b.manifest["metrics"]["shards_reused"] == 0 and not (a.path / "shards").exists()
+    x, y = _arrays(a.path), _arrays(b.path)
+    assert sorted(x) == sorted(y) and all(np.array_equal(x[k], y[k]) for k in x)
+    assert not list(killed.glob(".tmp/*"))  # the finished build took its work folder along

@@ -176,6 +176,10 @@ def extract(field: Field, z: Tensor, objects: Sequence[str], res: int = 64,
     surfaces = []
     for j, s in enumerate(fields):
         mesh = extract_surface(s, grid, level)
+        occupied = s > level
+        if mesh.is_empty:
+            surfaces.append(Surface(mesh, occupied, *_status(mesh, occupied)))
+            continue
         verts = np.clip(mesh.vertices, grid.lo, grid.hi)
         if j < len(objects):  # an object's colour needs only its own latent
             rgb = field_values(field, z[j:j + 1], verts, chunk)[1][0]
@@ -184,7 +188,6 @@ def extract(field: Field, z: Tensor, objects: Sequence[str], res: int = 64,
             rgb = nerf.compose(torch.from_numpy(s_v), torch.from_numpy(rgb_v))[1].numpy()
         rgba = np.concatenate([np.clip(rgb, 0.0, 1.0) * 255, np.full((len(verts), 1), 255)], 1)
         mesh.visual.vertex_colors = rgba.round().astype(np.uint8)
-        occupied = s > level
         surfaces.append(Surface(mesh, occupied, *_status(mesh, occupied)))
     return Extraction(grid, level, dict(zip(objects, surfaces[:-1], strict=True)), surfaces[-1])
 
@@ -331,6 +334,8 @@ def _picture(meshes: Sequence[trimesh.Trimesh], colours: Sequence[np.ndarray | N
     img = np.ones((h, w, 3))
     for j, (mesh, colour) in enumerate(zip(meshes, colours, strict=True)):
         hit = owner == j
+        if not hit.any():  # an empty mesh (no surface) or one out of view
+            continue
         base = colour if colour is not None else mesh.visual.face_colors[face[hit], :3] / 255.0
         img[hit] = base * (0.35 + 0.65 * shade[hit])[:, None]
     return img

@@ -4,7 +4,8 @@ A stage module defines ``VERSION`` (bumped when its output changes), ``INPUTS`` 
 upstream stage), ``SUMMARY`` (parameters shown by ``nerfrl ls``), a frozen dataclass ``Config``
 with the paper's defaults, ``PRESETS`` (data, not code paths) and
 ``run(cfg, inputs, out_dir) -> metrics`` (and, optionally, ``check(cfg, inputs)``, which raises
-ConfigError before the store changes), where ``inputs`` maps each input slot and each
+ConfigError before the store changes, and ``RESUMABLE = True``: a killed run's work folder is
+handed to the next run of the same id), where ``inputs`` maps each input slot and each
 upstream artifact of one ("pretrain.data": the data of the pretrain input) to its directory.
 Stage modules import torch and mujoco only inside ``run`` so that the CLI starts fast.
 """
@@ -122,6 +123,7 @@ class Stage:
             lambda out: self.module.run(cfg, paths, Path(out)),
             runtime=runtime,
             extra={**derived, **dict(extra or {})},
+            resumable=bool(getattr(self.module, "RESUMABLE", False)),
         )
 
 

@@ -15,10 +15,11 @@ import queue
 import time
 from collections.abc import Iterator
 from dataclasses import asdict, dataclass
+from itertools import chain
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
-from nerfrl.errors import check_fields
+from nerfrl.errors import as_res, check_fields
 from nerfrl.names import ENV_NAMES
 
 if TYPE_CHECKING:
@@ -26,6 +27,7 @@ if TYPE_CHECKING:
 
 VERSION = 2  # 2: push restarts every 25 steps (was: when the box fell off, ~48 steps)
 INPUTS: dict[str, str] = {}
+RESUMABLE = True  # finished shards of a killed run are reused by the next run of the same id
 SUMMARY = ("env", "n", "views", "res", "seed")
 SHARD = 64  # samples per shard: fixes the data layout independently of `workers`
 CHUNK = 16  # samples per zarr chunk (divides SHARD, so shards write whole chunks)
@@ -38,15 +40,21 @@ class Config:
     env: str = "push"  # environment: mug, push or door
     n: int = 200  # samples (scene configurations) to render
     views: int = 4  # camera views per sample
-    res: int = 64  # image side in pixels (square)
+    res: int | tuple[int, int] = 64  # image side in pixels, or (height, width): --res 150x200
     seed: int = 0  # seeds every shard's scenes and actions
     single_shape: bool = False  # one fixed object shape (the paper's single-shape variants)
     perturbed_views: bool = False  # also V perturbed views per sample (Multi-CURL's pairs)
     workers: int = 2  # worker processes (not part of the id: the bytes do not depend on it)
 
     def __post_init__(self) -> None:
+        object.__setattr__(self, "res", as_res(self.res))  # square: an int, so old ids stay
         check_fields(self, positive=("n", "views", "res", "workers"), nonnegative=("seed",),
                      choices={"env": ENV_NAMES})  # fmt: skip
+
+    @property
+    def size(self) -> tuple[int, int]:
+        """(height, width) in pixels."""
+        return (self.res, self.res) if isinstance(self.res, int) else self.res
 
 
 # Paper sizes: 10,000 mug and 50,000 door configurations (App. D); the pushing data set of the
@@ -56,7 +64,9 @@ PRESETS: dict[str, dict[str, dict[str, Any]]] = {
     # what the `cpu` pretrain preset sees in its 30-45 minutes (~2 epochs), with room to hold
     # out a few hundred episodes for the representation report
     "cpu": {"mug": {"n": 4000}, "push": {"n": 8000}, "door": {"n": 8000}},
-    "paper": {"mug": {"n": 10000}, "push": {"n": 50000}, "door": {"n": 50000}},
+    # the authors' renders: 180 x 180 (mug), 150 x 200 (push, door)
+    "paper": {"mug": {"n": 10000, "res": 180}, "push": {"n": 50000, "res": (150, 200)},
+              "door": {"n": 50000, "res": (150, 200)}},
 }
 
 
@@ -115,17 +125,17 @@ def _worker(jobs: list[Job], todo: Any, done: Any) -> None:
             done.put((i, traceback.format_exc()))
 
 
-def _shards(jobs: list[Job], workers: int) -> Iterator[tuple[int, dict]]:
-    """(index, shard) in the order they finish. The parent renders shards too while the
-    `workers - 1` spawned processes start up (their imports cost ~0.7 s, which idled the parent
-    and held two workers to 1.2-1.3x one on datasets of a few hundred samples)."""
-    helpers = min(workers, len(jobs)) - 1
+def _shards(jobs: list[Job], workers: int, indices: list[int]) -> Iterator[tuple[int, dict]]:
+    """(index, shard) of the shards `indices`, in the order they finish. The parent renders
+    shards too while the `workers - 1` spawned processes start up (their imports cost ~0.7 s,
+    which idled the parent and held two workers to 1.2-1.3x one on small datasets)."""
+    helpers = min(workers, len(indices)) - 1
     if helpers < 1:
-        yield from enumerate(map(_shard, jobs))
+        yield from ((i, _shard(jobs[i])) for i in indices)
         return
     ctx = multiprocessing.get_context("spawn")
     todo, done = ctx.Queue(), ctx.Queue()
-    for i in range(len(jobs)):
+    for i in indices:
         todo.put(i)
     for _ in range(helpers):
         todo.put(None)
@@ -133,7 +143,7 @@ def _shards(jobs: list[Job], workers: int) -> Iterator[tuple[int, dict]]:
              for _ in range(helpers)]  # fmt: skip
     for proc in procs:
         proc.start()
-    pending = len(jobs)
+    pending = len(indices)
     try:
         while pending:
             try:
@@ -161,8 +171,35 @@ def _shards(jobs: list[Job], workers: int) -> Iterator[tuple[int, dict]]:
                 proc.terminate()
 
 
+def _finished(cache: Path, jobs: list[Job]) -> Iterator[tuple[int, dict]]:
+    """The shards a killed run of this id left complete in `cache`."""
+    import numpy as np
+
+    for i in range(len(jobs)):
+        path = cache / f"shard_{i:05d}.npz"
+        if path.is_file():
+            with np.load(path) as f:
+                yield i, {k: f[k] for k in f.files}
+
+
+def _kept(shards: Iterator[tuple[int, dict]], cache: Path) -> Iterator[tuple[int, dict]]:
+    """Each finished shard, saved first where a rerun finds it (written whole, then renamed)."""
+    import numpy as np
+
+    for i, shard in shards:
+        part = cache / f"shard_{i:05d}.part.npz"
+        np.savez(part, **shard)
+        part.replace(cache / f"shard_{i:05d}.npz")
+        yield i, shard
+
+
 def run(cfg: Config, inputs: dict[str, Path], out_dir: Path) -> dict[str, float | int | str]:
-    """Write out_dir/data.zarr (contract schema); returns throughput and content metrics."""
+    """Write out_dir/data.zarr (contract schema); returns throughput and content metrics.
+
+    Every finished shard is also kept in out_dir/shards until the dataset is complete: the store
+    hands a killed run's folder to the next run of the same id, which renders only the rest."""
+    import shutil
+
     import numpy as np
     import zarr
 
@@ -174,13 +211,17 @@ def run(cfg: Config, inputs: dict[str, Path], out_dir: Path) -> dict[str, float 
     group = zarr.open_group(str(Path(out_dir) / "data.zarr"), mode="w", zarr_format=3)
     arrays: dict[str, Any] = {}
     jobs = _jobs(cfg)
+    cache = Path(out_dir) / "shards"
+    cache.mkdir(exist_ok=True)
+    reused = dict(_finished(cache, jobs))
+    todo = [i for i in range(len(jobs)) if i not in reused]
     t0 = time.perf_counter()
     successes = 0
     shapes: set[bytes] = set()
     episode_of: dict[int, np.ndarray] = {}  # renumbered in shard order once all are in
     with progress_bar(transient=True) as progress:
         task = progress.add_task(f"collect {cfg.env}", total=cfg.n)
-        for i, shard in _shards(jobs, cfg.workers):
+        for i, shard in chain(reused.items(), _kept(_shards(jobs, cfg.workers, todo), cache)):
             offset = i * SHARD
             count = len(shard["step"])
             episode_of[i] = shard.pop("episode")
@@ -198,14 +239,16 @@ def run(cfg: Config, inputs: dict[str, Path], out_dir: Path) -> dict[str, float 
         numbered.append(episode_of[i] + episodes)
         episodes = int(numbered[-1].max()) + 1
     group.create_array("episode", data=np.concatenate(numbered), chunks=(CHUNK,))
+    shutil.rmtree(cache)
     seconds = time.perf_counter() - t0
     group.attrs.update({
         "env": cfg.env, "objects": list(cls.objects), "views": cfg.views,
-        "res": [cfg.res, cfg.res], "camera_names": [f"view{i}" for i in range(cfg.views)],
+        "res": list(cfg.size), "camera_names": [f"view{i}" for i in range(cfg.views)],
         "convention": CONVENTION, "workspace": [list(w) for w in cls.workspace],
         "single_shape": cfg.single_shape, "seed": cfg.seed, "n": cfg.n,
         "perturbed_views": cfg.perturbed_views,
     })
-    return {"n": cfg.n, "seconds": round(seconds, 3), "obs_per_s": round(cfg.n / seconds, 2),
+    rendered = cfg.n - sum(len(s["step"]) for s in reused.values())
+    return {"n": cfg.n, "seconds": round(seconds, 3), "obs_per_s": round(rendered / seconds, 2),
             "episodes": episodes, "shapes": len(shapes), "success_fraction": successes / cfg.n,
-            "shards": len(jobs)}
+            "shards": len(jobs), "shards_reused": len(reused)}

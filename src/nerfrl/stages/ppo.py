@@ -12,7 +12,7 @@ from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Any
 
-from nerfrl.errors import ConfigError, check_fields
+from nerfrl.errors import ConfigError, as_res, check_fields
 from nerfrl.names import ENV_NAMES, STATES
 
 VERSION = 1
@@ -44,8 +44,8 @@ class Config:
     """Environment steps between checkpoints (paper: 50,000); one is also saved at the end."""
     views: int = 4
     """Camera views per observation; an encoder run takes its encoder's."""
-    res: int = 64
-    """Image side in pixels; an encoder run takes its encoder's."""
+    res: int | tuple[int, int] = 64
+    """Image side in pixels or (height, width); an encoder run takes its encoder's."""
     single_shape: bool = False
     """The one-shape variant of the env; an encoder run takes its data's."""
     normalize: bool = False
@@ -58,6 +58,7 @@ class Config:
     """Where the encoder runs ("auto" = cuda when available); excluded from the id."""
 
     def __post_init__(self) -> None:
+        object.__setattr__(self, "res", as_res(self.res))  # square: an int, so old ids stay
         check_fields(self, positive=("steps", "n_envs", "eval_every", "eval_episodes",
                                      "checkpoint_every", "views", "res", "n_steps"),
                      nonnegative=("seed",), choices={"env": ENV_NAMES, "state": (None, *STATES)})

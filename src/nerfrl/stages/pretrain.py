@@ -97,7 +97,8 @@ PRESETS: dict[str, dict[str, object]] = {
     # the defaults are the paper's; this adds what only the authors' code says
     "paper": {"pool": "flatten", "enc_res": 0, "hidden": 128, "width": 300, "depth": 3,
               "freqs": 0, "embed": 64, "sigma_bias": 0.0, "rgb_bias": 0.0,
-              "dilate": 10},  # the authors' 29 px at 180 px, at the 64 px the paper collect renders
+              # the authors' 29 px at 180 px, at the resolution the paper collect renders
+              "mug": {"dilate": 29}, "push": {"dilate": 24}, "door": {"dilate": 24}},
 }  # fmt: skip
 
 

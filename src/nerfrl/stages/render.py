@@ -28,11 +28,13 @@ class Config:
     frames: int = 24  # orbit frames
     mesh: bool = False  # also each object's surface (marching cubes), beside the true geometry
     mesh_res: int = 64  # marching-cubes grid points per axis over the workspace box
+    mesh_level: float = 0.0  # surface density per metre (0: ln 2 / cell, 50% opacity per cell)
     geometry: int = 0  # held-out samples (one per episode) the geometric accuracy averages over
     device: str = "auto"  # auto | cpu | cuda (not part of the artifact id)
 
     def __post_init__(self) -> None:
-        check_fields(self, positive=("frames",), nonnegative=("sample", "views", "geometry"))
+        check_fields(self, positive=("frames",),
+                     nonnegative=("sample", "views", "geometry", "mesh_level"))  # fmt: skip
         if self.mesh_res < 8:
             raise ConfigError(f"render: mesh_res = {self.mesh_res} is invalid; valid: >= 8")
 
@@ -165,7 +167,8 @@ def meshes(cfg: Config, decoder, encoder, ds, pre: Path, out_dir: Path) -> dict:
 
     decoder = decoder.cpu()
     z = latents(np.array([cfg.sample]))
-    ex = mesh.extract(decoder, z[0], objects, cfg.mesh_res)
+    level = cfg.mesh_level or None
+    ex = mesh.extract(decoder, z[0], objects, cfg.mesh_res, level)
     listing = mesh.write_meshes(ex, out_dir / "meshes")
     gt = truth(cfg.sample)
     mesh.plot_meshes(ex, gt, ds.cameras[cfg.sample], ds.spec.res, out_dir / "mesh.png")
@@ -177,12 +180,17 @@ def meshes(cfg: Config, decoder, encoder, ds, pre: Path, out_dir: Path) -> dict:
     if cfg.geometry:
         saved = json.loads((pre / "config.json").read_text())
         _, val = split(ds.episode, saved["val_fraction"], saved["seed"])
-        first = np.unique(ds.episode[val], return_index=True)[1][: cfg.geometry]
-        idx = val[np.sort(first)]
+        held_out = len(val) > 0  # a dataset of one episode holds none out: use its samples
+        pool = val if held_out else np.arange(len(ds.episode))
+        first = np.unique(ds.episode[pool], return_index=True)[1]
+        rest = np.setdiff1d(np.arange(len(pool)), first)  # more than one per episode if short
+        idx = pool[np.sort(np.concatenate([first, rest])[: cfg.geometry])]
         report = mesh.geometry_report(decoder, latents(idx), [truth(int(i)) for i in idx],
-                                      objects, cfg.mesh_res)  # fmt: skip
+                                      objects, cfg.mesh_res, level)  # fmt: skip
         (out_dir / "geometry.json").write_text(json.dumps(
-            {"samples": idx.tolist(), "mesh_res": cfg.mesh_res, **report}, indent=1))
+            {"samples": idx.tolist(), "held_out": held_out, "mesh_res": cfg.mesh_res,
+             "level": ex.level, **report},
+            indent=1))  # fmt: skip
         out |= {"geometry_samples": len(idx), **report}
     env.close()
     return out
