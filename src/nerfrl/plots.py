@@ -16,8 +16,9 @@ _SPARE = [(227, 119, 194), (140, 86, 75), (188, 189, 34), (23, 190, 207)]
 
 
 def colour(method: str, index: int = 0) -> tuple[float, float, float]:
-    """Matplotlib colour of a method; unknown methods get spare colours in order."""
-    rgb = PAPER_COLOURS.get(method, _SPARE[index % len(_SPARE)])
+    """Matplotlib colour of a method (a standardised run keeps its method's; an untrained
+    encoder's and unknown methods get spare colours in order)."""
+    rgb = PAPER_COLOURS.get(method.removesuffix(" (standardised)"), _SPARE[index % len(_SPARE)])
     return (rgb[0] / 255, rgb[1] / 255, rgb[2] / 255)
 
 

@@ -51,7 +51,39 @@ def test_compare_draws_mean_and_band(tmp_path: Path) -> None:
     assert float(kp["auc"]) == pytest.approx(np.mean([40 / 200, 70 / 200]))  # trapezoid / span
     assert float(kp["iqm_low"]) <= float(kp["iqm_final"]) <= float(kp["iqm_high"])
     assert summary["NeRF-RL comp.+image"]["seeds"] == "0 1 2"
-    assert "| push | Keypoints | 2 | 0.500" in (out / "summary.md").read_text()
+    assert "| push | Keypoints | 2 | 200 | 0.500" in (out / "summary.md").read_text()
+    assert kp["common_step"] == "200" and kp["iqm_common"] == kp["iqm_final"]
+
+
+def test_untrained_and_standardised_runs_are_their_own_methods_and_compared_at_equal_steps(
+    tmp_path: Path,
+) -> None:
+    from nerfrl.models.records import EncoderInfo
+
+    inputs = {}
+    for i, (epochs, normalize, steps) in enumerate([(6, True, 300), (6, True, 300),
+                                                    (0, True, 120), (6, False, 120)]):
+        d, enc = tmp_path / f"run{i}", tmp_path / f"enc{i}"
+        d.mkdir()
+        enc.mkdir()
+        EncoderInfo(encoder="image", spec={}, decoder="comp-nerf",
+                    config={"epochs": epochs}).write(enc)
+        PolicyInfo({"env": "door", "seed": i, "normalize": normalize}, "NeRF-RL comp.+image",
+                   {}, 8, {}).write(d)
+        grid = np.linspace(0, steps, 5)
+        (d / "curve.json").write_text(json.dumps(
+            [{"step": s, "success_rate": s / 300, "mean_return": 0, "episodes": 0,
+              "eval_episodes": 30} for s in grid]))
+        inputs |= {f"runs.{i}": d, f"runs.{i}.encoder": enc}
+    out = tmp_path / "out"
+    out.mkdir()
+    compare.run(compare.Config(resamples=50), inputs, out)
+    rows = {r["method"]: r for r in csv.DictReader((out / "summary.csv").open())}
+    assert list(rows) == ["NeRF-RL comp.+image", "NeRF-RL comp.+image (standardised)",
+                          "NeRF-RL comp.+image, untrained (standardised)"]
+    std = rows["NeRF-RL comp.+image (standardised)"]
+    assert std["runs"] == "2" and std["final_step"] == "300" and std["common_step"] == "120"
+    assert float(std["iqm_common"]) == pytest.approx(0.4)  # 120 / 300, at the steps all ran
 
 
 def test_single_shape_runs_get_their_own_figure(tmp_path: Path) -> None:

@@ -20,7 +20,7 @@ from nerfrl.errors import ConfigError, check_fields
 if TYPE_CHECKING:
     import numpy as np
 
-VERSION = 2  # 2: single-shape runs in their own figure (env-single)
+VERSION = 3  # 3: untrained / standardised encoder runs apart; IQM at the steps all methods ran
 INPUTS: dict[str, str] = {"runs": "ppo"}
 """A variable number of ppo artifacts, passed as inputs "runs.0", "runs.1", ..."""
 SUMMARY = ("confidence",)
@@ -63,6 +63,18 @@ def env_variant(config: dict[str, object]) -> str:
     return f"{config['env']}-single" if single else str(config["env"])
 
 
+def label(info: Any, encoder: Path | None) -> str:
+    """A run's method as figures and tables name it: the paper's name, ", untrained" for an
+    encoder frozen before any training (`pretrain --epochs 0`), " (standardised)" for latents
+    standardised by the dataset statistics, so those runs never pool with the others."""
+    from nerfrl.models.records import EncoderInfo
+
+    name = info.method
+    if encoder is not None and EncoderInfo.read(encoder).config.get("epochs") == 0:
+        name += ", untrained"
+    return name + (" (standardised)" if info.state is None and info.normalize else "")
+
+
 def load_runs(inputs: dict[str, Path]) -> list[Run]:
     """Runs in the order of their slot index ("runs.0", "runs.1", ...; a lone "runs" too); the
     runs' own lineage ("runs.0.encoder", ...) is not read."""
@@ -77,7 +89,8 @@ def load_runs(inputs: dict[str, Path]) -> list[Run]:
         d = Path(inputs[key])
         info = PolicyInfo.read(d)
         curve = json.loads((d / "curve.json").read_text())
-        runs.append(Run(env_variant(info.config), info.method, int(info.config["seed"]),
+        encoder = inputs.get(f"{key}.encoder")
+        runs.append(Run(env_variant(info.config), label(info, encoder), int(info.config["seed"]),
                         np.array([p["step"] for p in curve], dtype=np.float64),
                         np.array([p["success_rate"] for p in curve], dtype=np.float64)))
     if not runs:
@@ -101,10 +114,16 @@ def align(runs: list[Run]) -> tuple[np.ndarray, np.ndarray]:
 
 
 def method_order(methods: set[str]) -> list[str]:
+    """The paper's order of methods, each before its variants (standardised, untrained)."""
     from nerfrl.plots import PAPER_COLOURS
 
-    known = [m for m in PAPER_COLOURS if m in methods]
-    return known + sorted(methods - set(known))
+    ranked = list(PAPER_COLOURS)
+
+    def key(m: str) -> tuple[int, str]:
+        base = next((p for p in ranked if m.startswith(p)), None)
+        return (ranked.index(base) if base else len(ranked), m)
+
+    return sorted(methods, key=key)
 
 
 def run(cfg: Config, inputs: dict[str, Path], out_dir: Path) -> dict[str, float | int | str]:
@@ -119,6 +138,7 @@ def run(cfg: Config, inputs: dict[str, Path], out_dir: Path) -> dict[str, float 
     rows: list[dict[str, Any]] = []
     for env in sorted({r.env for r in runs}):
         curves = []
+        common = min(r.steps[-1] for r in runs if r.env == env)  # every method ran this far
         for method in method_order({r.method for r in runs if r.env == env}):
             group = [r for r in runs if r.env == env and r.method == method]
             steps, success = align(group)
@@ -131,12 +151,17 @@ def run(cfg: Config, inputs: dict[str, Path], out_dir: Path) -> dict[str, float 
             areas = np.array([auc(steps, s) for s in success])
             point, ci_lo, ci_hi = stratified_bootstrap_ci([final], iqm, cfg.ci, cfg.resamples,
                                                           cfg.seed)
+            at = np.array([np.interp(common, r.steps, r.success) for r in group])
+            at_point, at_lo, at_hi = stratified_bootstrap_ci([at], iqm, cfg.ci, cfg.resamples,
+                                                             cfg.seed)
             rows.append({"env": env, "method": method, "runs": len(group),
                          "seeds": " ".join(str(r.seed) for r in group),
                          "final_step": int(steps[-1]),
                          "final_success": float(mean[-1]), "final_low": float(low[-1]),
                          "final_high": float(high[-1]), "auc": float(areas.mean()),
-                         "iqm_final": point, "iqm_low": ci_lo, "iqm_high": ci_hi})
+                         "iqm_final": point, "iqm_low": ci_lo, "iqm_high": ci_hi,
+                         "common_step": int(common), "iqm_common": at_point,
+                         "iqm_common_low": at_lo, "iqm_common_high": at_hi})
         plot_methods(curves, out_dir / f"curves_{env}", env, cfg.confidence)
     _write_csv(out_dir / "curves.csv", curve_rows)
     _write_csv(out_dir / "summary.csv", rows)
@@ -155,10 +180,13 @@ def _write_csv(path: Path, rows: list[dict[str, Any]]) -> None:
 
 def _markdown(rows: list[dict[str, Any]], cfg: Config) -> str:
     band, ci = round(cfg.confidence * 100), round(cfg.ci * 100)
-    lines = [f"| env | method | runs | final success (mean, {band}% CI) | AUC | "
-             f"IQM final ({ci}% CI) |", "|---|---|---|---|---|---|"]
+    lines = [f"| env | method | runs | final step | final success (mean, {band}% CI) | AUC | "
+             f"IQM final ({ci}% CI) | step all ran to | IQM there ({ci}% CI) |",
+             "|---|---|---|---|---|---|---|---|---|"]
     for r in rows:
-        lines.append(f"| {r['env']} | {r['method']} | {r['runs']} | {r['final_success']:.3f} "
-                     f"[{r['final_low']:.3f}, {r['final_high']:.3f}] | {r['auc']:.3f} | "
-                     f"{r['iqm_final']:.3f} [{r['iqm_low']:.3f}, {r['iqm_high']:.3f}] |")
+        lines.append(f"| {r['env']} | {r['method']} | {r['runs']} | {r['final_step']} | "
+                     f"{r['final_success']:.3f} [{r['final_low']:.3f}, {r['final_high']:.3f}] | "
+                     f"{r['auc']:.3f} | {r['iqm_final']:.3f} [{r['iqm_low']:.3f}, "
+                     f"{r['iqm_high']:.3f}] | {r['common_step']} | {r['iqm_common']:.3f} "
+                     f"[{r['iqm_common_low']:.3f}, {r['iqm_common_high']:.3f}] |")
     return "\n".join(lines) + "\n"
