@@ -129,12 +129,14 @@ def test_flattened_maps_keep_where_objects_are() -> None:
 
 
 def test_paper_preset_builds_the_authors_architecture() -> None:
+    from nerfrl import stages
     from nerfrl.models.data import DataSpec
-    from nerfrl.stages.pretrain import PRESETS, Config
 
     spec = DataSpec("door", ("door", "pusher"), 4, (150, 200),
                     ((-0.27, -0.27, 0.0), (0.34, 0.03, 0.3)), False, 10)  # fmt: skip
-    model = build_model(Config(**PRESETS["paper"]), spec)  # type: ignore[arg-type]
+    cfg = stages.load("pretrain").make_config("paper", env="door")
+    assert cfg.dilate == 24  # the authors' 29 px at 180 px, at door's 150 x 200
+    model = build_model(cfg, spec)
     enc, field = model.encoder, model.decoder.field
     assert enc.g[0].in_features == 512 * 5 * 7 + 12 and enc.g[0].out_features == 128
     assert enc.cnn.pool == "none" and enc.size == (150, 200)
