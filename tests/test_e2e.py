@@ -60,16 +60,19 @@ def test_a_moved_or_copied_store_keeps_working_with_the_same_ids(
         if f.is_file() and f.suffix in (".json", ".csv", ".md", ".txt"):
             assert str(root.parent) not in f.read_text(), f
     moved, copied = tmp_path / "moved", tmp_path / "elsewhere" / "copy"
-    shutil.copytree(root, moved)
+    shutil.copytree(root, tmp_path / "built-here")
+    shutil.move(tmp_path / "built-here", moved)  # the path it was built at is gone
     shutil.copytree(root, copied)
-    for store in (moved, copied):
+    for store in (copied, moved):  # the copy: lineage and reuse; the moved one: everything
         assert cli(store, "verify").endswith(f"{len(Store(store).artifacts())} artifacts verified")
         assert "collect " + chain["collect"][:12] in cli_out(store, "show", chain["eval"][:8])
+        assert cli(store, "ppo", "--encoder", chain["freeze"][:8], *PPO) == chain["ppo"]
+        if store == copied:
+            continue
         assert cli(store, "freeze", "--from", chain["pretrain"][:8], "--checkpoint", "last") \
             == chain["freeze"]
         assert cli(store, "render", chain["pretrain"][:8], "--sample", "0", "--no-orbit") \
             == chain["render"]
-        assert cli(store, "ppo", "--encoder", chain["freeze"][:8], *PPO) == chain["ppo"]
         assert cli(store, "eval", "--policy", chain["ppo"][:8], "--episodes", "2",
                    "--video", "1") == chain["eval"]
         assert cli(store, "compare", chain["ppo"][:8], chain["state"][:8]) == chain["compare"]
@@ -103,7 +106,7 @@ def test_demo_at_an_even_smaller_size_runs_end_to_end_and_then_reuses(tmp_path: 
     store.mkdir()
     o, e = io.StringIO(), io.StringIO()
     with redirect_stdout(o), redirect_stderr(e):
-        assert main(["--store", str(store), "run", str(path)]) == 0, e.getvalue()
+        assert main(["--store", str(store), "run", str(path), "--jobs", "2"]) == 0, e.getvalue()
     plan = expand(Experiment.load(path))
     s = Store(store)
     assert {n.id for n in plan.nodes} <= {a.id for a in s.artifacts()}
