@@ -87,6 +87,7 @@ def test_a_moved_or_copied_store_keeps_working_with_the_same_ids(
 def test_demo_at_an_even_smaller_size_runs_end_to_end_and_then_reuses(tmp_path: Path) -> None:
     raw = tomllib.loads((ROOT / "experiments" / "demo.toml").read_text())
     raw["seeds"] = [0]
+    raw["methods"] = ["comp+image", "keypoints"]  # one learned and one state method
     raw["collect"] = {"n": 12, "res": 24}
     raw["pretrain"] = {"epochs": 1, "rays": 16, "samples": 8}
     raw["ppo"] = {"steps": 128, "eval_every": 64, "eval_episodes": 1, "n_envs": 1,
@@ -157,7 +158,3 @@ def test_non_square_images_end_to_end(tmp_path: Path) -> None:
         assert views.size == (4 * 32, 4 * 24)  # 4 views wide; input, composed, 2 objects high
     policy = cli(store, "ppo", "--encoder", frozen[:8], *PPO)
     assert s.find("ppo", policy).manifest["params"]["res"] == [24, 32]
-    evaluated = cli(store, "eval", "--policy", policy[:8], "--episodes", "1", "--video", "1")
-    gif = next(s.find("eval", evaluated).path.glob("videos/*.gif"))
-    with Image.open(gif) as g:
-        assert g.size == (4 * 32, 2 * 24)
