@@ -142,7 +142,7 @@ def test_ppo_takes_a_pretrain_artifact_and_freezes_it_through_the_store(
 
 @pytest.mark.slow
 def test_non_square_images_end_to_end(tmp_path: Path) -> None:
-    """`--res HxW` through collect, pretrain (native resolution), freeze, render, ppo, eval."""
+    """`--res HxW` through collect, pretrain (native resolution), freeze, render and ppo."""
     store = tmp_path / "store"
     store.mkdir()
     data = cli(store, "collect", "door", "--n", "12", "--res", "24x32", "--workers", "1")
