@@ -76,10 +76,6 @@ PRESETS: dict[str, dict[str, Any]] = {
 }
 
 
-def _res(x: Any) -> tuple[int, int]:
-    return (int(x), int(x)) if isinstance(x, int | float) else (int(x[0]), int(x[1]))
-
-
 def check(cfg: Config, inputs: dict[str, Path]) -> None:
     """Before anything is built: the run can be what the config says."""
     from nerfrl.models.records import EncoderInfo
@@ -95,8 +91,8 @@ def check_config(cfg: Config, spec: dict[str, Any] | None) -> None:
     if cfg.state is not None and spec is not None:
         raise ConfigError("give either an encoder or a state kind, not both")
     if spec is not None:
-        want = {"env": cfg.env, "views": cfg.views, "res": _res(cfg.res)}
-        have = {"env": spec.get("env"), "views": spec.get("views"), "res": _res(spec.get("res"))}
+        want = {"env": cfg.env, "views": cfg.views, "res": cfg.res}
+        have = {"env": spec.get("env"), "views": spec.get("views"), "res": as_res(spec.get("res"))}
         bad = [f"{k}: config {want[k]} vs encoder {have[k]}" for k in want if want[k] != have[k]]
         if bad:
             raise ConfigError("ppo config does not match the encoder's input spec: "
