@@ -26,7 +26,7 @@ test-fast: $(STAMP)
 	$(BIN)/python -m pytest -q -m "not slow"
 
 demo: $(STAMP)
-	$(BIN)/nerfrl run experiments/demo.toml
+	$(BIN)/nerfrl run experiments/demo.toml --jobs 2
 
 bench: $(STAMP)
 	$(BIN)/python benchmarks/run.py

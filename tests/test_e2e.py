@@ -86,21 +86,24 @@ def test_a_moved_or_copied_store_keeps_working_with_the_same_ids(
 @pytest.mark.slow
 def test_demo_at_an_even_smaller_size_runs_end_to_end_and_then_reuses(tmp_path: Path) -> None:
     raw = tomllib.loads((ROOT / "experiments" / "demo.toml").read_text())
-    raw["seeds"] = [0]
+    raw["seeds"], raw["preset"] = [0], "tiny"
     raw["methods"] = ["comp+image", "keypoints"]  # one learned and one state method
     raw["collect"] = {"n": 12, "res": 24}
     raw["pretrain"] = {"epochs": 1, "rays": 16, "samples": 8}
     raw["ppo"] = {"steps": 128, "eval_every": 64, "eval_episodes": 1, "n_envs": 1,
-                  "n_steps": 64, "batch_size": 32}
+                  "n_steps": 64, "batch_size": 32, "normalize": True,
+                  "keypoints": {"steps": 192}}  # fmt: skip
     raw["eval"] = {"episodes": 2}
     lines = []
     for k, v in raw.items():
         if not isinstance(v, dict):
             lines.append(f"{k} = {json.dumps(v)}")
-    for k, v in raw.items():
-        if isinstance(v, dict):
-            lines.append(f"[{k}]")
-            lines += [f"{kk} = {json.dumps(vv)}" for kk, vv in v.items()]
+    tables = [(k, v) for k, v in raw.items() if isinstance(v, dict)]
+    while tables:
+        k, v = tables.pop(0)
+        lines.append(f"[{k}]")
+        lines += [f"{kk} = {json.dumps(vv)}" for kk, vv in v.items() if not isinstance(vv, dict)]
+        tables += [(f"{k}.{kk}", vv) for kk, vv in v.items() if isinstance(vv, dict)]
     path = tmp_path / "demo-mini.toml"
     path.write_text("\n".join(lines) + "\n")
     store = tmp_path / "store"
@@ -112,6 +115,10 @@ def test_demo_at_an_even_smaller_size_runs_end_to_end_and_then_reuses(tmp_path: 
     s = Store(store)
     assert {n.id for n in plan.nodes} <= {a.id for a in s.artifacts()}
     assert "final success" in o.getvalue() and ".png" in o.getvalue()
+    assert "door comp+image: " in o.getvalue() and "quality.png" in o.getvalue()
+    steps = {n.label: s.find("ppo", n.id).manifest["metrics"]["steps"]
+             for n in plan.nodes if n.stage == "ppo"}  # fmt: skip
+    assert steps["door keypoints seed 0"] > steps["door comp+image @best seed 0"]
     before = {a.id: a.manifest["created"] for a in s.artifacts()}
     o, e = io.StringIO(), io.StringIO()
     with redirect_stdout(o), redirect_stderr(e):

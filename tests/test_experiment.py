@@ -82,7 +82,21 @@ def test_changing_one_budget_changes_only_downstream_ids() -> None:
     assert a.keys() == b.keys()
     changed = {k for k in a if a[k] != b[k]}
     assert changed and all(k.split(" ")[-1] in {"compare"} or "seed" in k for k in changed)
-    assert not any(k == "push" or k.endswith(("comp+image", "conv-c")) for k in changed)
+    assert not any(k.startswith(tuple(raw["envs"])) and ":" in k or k.endswith("comp+image")
+                   for k in changed)  # fmt: skip
+    assert "door keypoints seed 0" not in changed  # its own [ppo.keypoints] steps stay
+
+
+def test_a_method_table_overrides_only_that_methods_nodes() -> None:
+    raw = {"envs": ["door"], "methods": ["comp+image", "keypoints", "random"],
+           "ppo": {"steps": 2000, "keypoints": {"steps": 9000}}}  # fmt: skip
+    steps = {n.label: n.cfg.steps for n in expand(Experiment.from_dict(raw)).nodes
+             if n.stage == "ppo"}  # fmt: skip
+    assert steps == {"door comp+image @best seed 0": 2000, "door keypoints seed 0": 9000,
+                     "door random seed 0": 2000}  # fmt: skip
+    for bad in ({"ppo": {"conv-c": {"steps": 1}}}, {"collect": {"keypoints": {"n": 8}}}):
+        with pytest.raises(ConfigError, match=r"per-method table .* comp\+image, keypoints"):
+            Experiment.from_dict({"envs": ["door"], "methods": ["comp+image", "keypoints"], **bad})
 
 
 def test_bad_experiment_files_are_clear_errors(tmp_path: Path) -> None:

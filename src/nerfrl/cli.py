@@ -398,6 +398,19 @@ def run_experiment(
     for row in experiment.summary_rows(plan, store):
         summary.add_row(row["env"], row["method"], str(row["seeds"]), f"{row['final_success']:.2f}")
     out.print(summary)
+    encoders = experiment.encoder_rows(plan, store)
+    if encoders:
+        learned = Table(title=f"{exp.name}: what the encoders learned (held-out episodes)")
+        for col in ("encoder", "train min", "PSNR - mean image (untrained)",
+                    "MLP probe R^2 (untrained)"):  # fmt: skip
+            learned.add_column(col)
+        for r in encoders:
+            learned.add_row(r["encoder"], f"{r['minutes']:.1f}",
+                            f"{r['psnr_gain']:+.1f} dB ({r['untrained_psnr_gain']:+.1f})",
+                            f"{r['mlp_r2']:.2f} ({r['untrained_mlp_r2']:.2f})")  # fmt: skip
+        out.print(learned)
+        for r in encoders:
+            out.print(f"{r['encoder']}: " + ", ".join(str(p) for p in r["figures"]))
     for env, node in plan.compares.items():
         a = store.find("compare", node.id)
         plots = sorted(a.path.glob("*.png")) if a else []

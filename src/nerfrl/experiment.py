@@ -24,11 +24,13 @@ from nerfrl.stages import ConfigError, split_params
 from nerfrl.store import Store, artifact_id
 
 STAGE_SECTIONS = ("collect", "pretrain", "freeze", "ppo", "eval")
+PER_METHOD = ("pretrain", "freeze", "ppo")  # stages whose nodes belong to one method
 
 
 @dataclass(frozen=True)
 class Experiment:
-    """What an experiment file says. Per-stage tables override the preset."""
+    """What an experiment file says. Per-stage tables override the preset; a table inside one
+    named after a method (`[ppo.keypoints]`) overrides it again for that method's nodes."""
 
     name: str
     envs: tuple[str, ...]
@@ -74,6 +76,14 @@ class Experiment:
         for m in exp.methods:
             if m not in METHODS:
                 raise ConfigError(f"unknown method {m!r}; valid: {', '.join(METHODS)}")
+        for stage, section in exp.overrides.items():
+            for key, value in section.items():
+                if isinstance(value, dict) and (key not in exp.methods or stage not in PER_METHOD):
+                    raise ConfigError(
+                        f"[{stage}.{key}]: a per-method table belongs in "
+                        f"{', '.join(f'[{s}.<method>]' for s in PER_METHOD)} and names one of "
+                        f"this experiment's methods: {', '.join(exp.methods)}"
+                    )
         if not exp.envs or not exp.methods:
             raise ConfigError("an experiment names at least one env and one method")
         return exp
@@ -117,10 +127,13 @@ def expand(exp: Experiment) -> Plan:
         label: str,
         inputs: Mapping[str, Node] | None = None,
         env: str | None = None,
+        method: str | None = None,
         **params: Any,
     ) -> Node:
         s = stages.load(stage)
-        section = dict(exp.overrides.get(stage, {}))
+        table = exp.overrides.get(stage, {})
+        section = {k: v for k, v in table.items() if not isinstance(v, dict)}
+        section |= table.get(method, {}) if method else {}
         cfg = s.make_config(exp.preset, env=env, **{**section, **params})
         if stage == "collect":  # the plan shows what a dataset costs
             h, w = cfg.size
@@ -139,11 +152,11 @@ def expand(exp: Experiment) -> Plan:
             views, res = data.cfg.views, data.cfg.res
             for m in learned:
                 encoder, decoder = METHODS[m].encoder, METHODS[m].decoder
-                pre = add(
-                    "pretrain", f"{env} {m}", {"data": data}, encoder=encoder, decoder=decoder
-                )
+                pre = add("pretrain", f"{env} {m}", {"data": data}, method=m, encoder=encoder,
+                          decoder=decoder)  # fmt: skip
                 for ckpt in exp.checkpoints:
-                    frz = add("freeze", f"{env} {m} @{ckpt}", {"pretrain": pre}, checkpoint=ckpt)
+                    frz = add("freeze", f"{env} {m} @{ckpt}", {"pretrain": pre}, method=m,
+                              checkpoint=ckpt)  # fmt: skip
                     for seed in exp.seeds:
                         runs.append(
                             add(
@@ -151,6 +164,7 @@ def expand(exp: Experiment) -> Plan:
                                 f"{env} {m} @{ckpt} seed {seed}",
                                 {"encoder": frz},
                                 env=env,
+                                method=m,
                                 seed=seed,
                                 views=views,
                                 res=res,
@@ -164,6 +178,7 @@ def expand(exp: Experiment) -> Plan:
                         "ppo",
                         f"{env} {m} seed {seed}",
                         env=env,
+                        method=m,
                         state=METHODS[m].state,
                         seed=seed,
                         single_shape=single or m == "pose" or None,
@@ -313,6 +328,25 @@ def summary_rows(plan: Plan, store: Store) -> list[dict[str, Any]]:
         {"env": e, "method": m, "seeds": len(v), "final_success": sum(v) / len(v)}
         for (e, m), v in sorted(groups.items())
     ]
+
+
+def encoder_rows(plan: Plan, store: Store) -> list[dict[str, Any]]:
+    """Per built pretrain node: its last representation report's headline and its figures."""
+    rows = []
+    for n in plan.nodes:
+        if n.stage != "pretrain" or (a := store.find("pretrain", n.id)) is None:
+            continue
+        m = a.manifest.get("metrics", {})
+        grids = sorted((a.path / "grids").glob("*.png"))
+        rows.append({
+            "encoder": n.label, "minutes": m.get("train_minutes", float("nan")),
+            "psnr_gain": m.get("psnr_region_gain", float("nan")),
+            "untrained_psnr_gain": m.get("untrained_psnr_region_gain", float("nan")),
+            "mlp_r2": m.get("mlp_r2_mean", float("nan")),
+            "untrained_mlp_r2": m.get("untrained_mlp_r2_mean", float("nan")),
+            "figures": [p for p in (a.path / "quality.png", *grids[-1:]) if p.exists()],
+        })  # fmt: skip
+    return rows
 
 
 def _main(argv: list[str]) -> int:

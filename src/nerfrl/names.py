@@ -8,6 +8,8 @@ from dataclasses import dataclass
 
 ENV_NAMES: tuple[str, ...] = ("mug", "push", "door")
 """== nerfrl.envs.ENVS keys (a test holds them equal)."""
+LOADERS: tuple[str, ...] = ("auto", "memory", "stream")
+"""How a dataset is read for training (models.data.load)."""
 
 
 @dataclass(frozen=True)

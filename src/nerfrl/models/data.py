@@ -1,15 +1,28 @@
 """Dataset access: the Zarr group written by `collect` (README, "The artifact store"), split,
-batches."""
+batches. A dataset is held in memory when it fits, else streamed from Zarr through a bounded
+cache of decompressed chunks; both give the same arrays in the same batch order, so the choice
+never changes a result (it is not part of any id)."""
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+import os
+import queue
+import threading
+from collections import OrderedDict
+from collections.abc import Callable, Iterable, Iterator
+from dataclasses import dataclass, fields, replace
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import torch
 import zarr
 from torch import Tensor
+
+from nerfrl.errors import ConfigError
+from nerfrl.names import LOADERS
+
+STREAMED = ("images", "masks", "perturbed_images", "perturbed_masks")  # the big arrays
 
 
 @dataclass(frozen=True)
@@ -25,21 +38,96 @@ class DataSpec:
     n: int
 
 
+class ChunkCache:
+    """Least-recently-used decompressed Zarr chunks, at most `max_bytes` of them (thread-safe:
+    the prefetch thread and the report read through one cache)."""
+
+    def __init__(self, max_bytes: int) -> None:
+        self.max_bytes = max_bytes
+        self.bytes = self.peak_bytes = self.hits = self.misses = 0
+        self._chunks: OrderedDict[tuple[str, int], np.ndarray] = OrderedDict()
+        self._lock = threading.Lock()
+
+    def get(self, key: tuple[str, int], read: Callable[[], np.ndarray]) -> np.ndarray:
+        with self._lock:
+            if key in self._chunks:
+                self.hits += 1
+                self._chunks.move_to_end(key)
+                return self._chunks[key]
+            self.misses += 1
+        block = read()  # outside the lock: decompression releases the GIL
+        with self._lock:
+            if key not in self._chunks:
+                self._chunks[key] = block
+                self.bytes += block.nbytes
+            while self.bytes > self.max_bytes and len(self._chunks) > 1:
+                self.bytes -= self._chunks.popitem(last=False)[1].nbytes
+            self.peak_bytes = max(self.peak_bytes, self.bytes)
+        return block
+
+
+class ZarrArray:
+    """A Zarr array indexed along samples like the numpy array it stores (an int, a slice or an
+    index array first, further axes after), read chunk by chunk through a ChunkCache."""
+
+    def __init__(self, array: Any, name: str, cache: ChunkCache, dtype: Any = None) -> None:
+        self.array, self.name, self.cache = array, name, cache
+        self.shape: tuple[int, ...] = tuple(array.shape)
+        self.dtype = np.dtype(dtype or array.dtype)
+        self.chunk = int(array.chunks[0])
+        self.nbytes = int(np.prod(self.shape)) * self.dtype.itemsize
+
+    def __len__(self) -> int:
+        return self.shape[0]
+
+    def _block(self, k: int) -> np.ndarray:
+        c = self.chunk
+        return np.asarray(self.array[k * c : (k + 1) * c]).astype(self.dtype, copy=False)
+
+    def __getitem__(self, key: Any) -> np.ndarray:
+        rest: tuple = ()
+        if isinstance(key, tuple):
+            key, rest = key[0], key[1:]
+        idx = np.arange(self.shape[0])[key]
+        scalar = idx.ndim == 0
+        idx = np.atleast_1d(idx)
+        out = np.empty((len(idx), *self.shape[1:]), self.dtype)
+        chunk_of = idx // self.chunk
+        for k in np.unique(chunk_of):
+            sel = chunk_of == k
+            block = self.cache.get((self.name, int(k)), lambda k=int(k): self._block(k))
+            out[sel] = block[idx[sel] - k * self.chunk]
+        return out[(0, *rest)] if scalar else out[(slice(None), *rest)]
+
+
+Array = np.ndarray | ZarrArray
+
+
 @dataclass(frozen=True)
 class Dataset:
-    """All arrays in memory (uint8 images / bool masks: a 10k-sample set fits in ~1 GB)."""
+    """A collected dataset. Images and masks are numpy arrays in memory or ZarrArrays streamed
+    from the store (`load` picks); everything else is small and always in memory."""
 
     spec: DataSpec
-    images: np.ndarray  # uint8 [N, V, H, W, 3]
-    masks: np.ndarray  # bool [N, V, m, H, W]
+    images: Array  # uint8 [N, V, H, W, 3]
+    masks: Array  # bool [N, V, m, H, W]
     cameras: np.ndarray  # float32 [N, V, 3, 4]
     episode: np.ndarray  # int64 [N]
-    perturbed_images: np.ndarray | None = None
-    perturbed_masks: np.ndarray | None = None
+    perturbed_images: Array | None = None
+    perturbed_masks: Array | None = None
     perturbed_cameras: np.ndarray | None = None
     keypoints: np.ndarray | None = None  # float32 [N, K, 3] expert keypoints, when collected
     state: np.ndarray | None = None  # float32 [N, S] the env's state vector, when collected
     shape_params: np.ndarray | None = None  # float32 [N, P] each sample's object shapes
+
+    @property
+    def streamed(self) -> bool:
+        return isinstance(self.images, ZarrArray)
+
+    @property
+    def cache(self) -> ChunkCache | None:
+        """The chunk cache of a streamed dataset (None in memory)."""
+        return self.images.cache if isinstance(self.images, ZarrArray) else None
 
 
 @dataclass(frozen=True)
@@ -53,6 +141,11 @@ class Batch:
     perturbed_images: Tensor | None = None
     perturbed_masks: Tensor | None = None
     perturbed_cameras: Tensor | None = None
+
+    def to(self, device: torch.device | str) -> Batch:
+        """The same batch on `device`."""
+        moved = {f.name: getattr(self, f.name) for f in fields(self)}
+        return replace(self, **{k: v.to(device) for k, v in moved.items() if v is not None})
 
     @property
     def target(self) -> Tensor:
@@ -81,18 +174,55 @@ def read_spec(artifact: Path) -> DataSpec:
     )
 
 
-def load(artifact: Path) -> Dataset:
-    """Read the whole dataset into memory."""
+def available_memory() -> int:
+    """Bytes this machine can still hand out (MemAvailable), or its physical memory."""
+    try:
+        for line in Path("/proc/meminfo").read_text().splitlines():
+            if line.startswith("MemAvailable:"):
+                return int(line.split()[1]) * 1024
+    except OSError:
+        pass
+    return os.sysconf("SC_PAGE_SIZE") * os.sysconf("SC_PHYS_PAGES")
+
+
+def big_bytes(artifact: Path) -> int:
+    """Uncompressed bytes of a dataset's images and masks (what streaming keeps out of RAM)."""
+    g = zarr.open_group(str(data_path(artifact)), mode="r")
+    return sum(int(np.prod(g[k].shape)) * np.dtype(g[k].dtype).itemsize
+               for k in STREAMED if k in g)  # fmt: skip
+
+
+def choose_loader(loader: str, nbytes: int) -> str:
+    """'auto' holds a dataset in memory when it takes at most half the available memory."""
+    if loader not in LOADERS:
+        raise ConfigError(f"loader {loader!r} unknown; valid: {', '.join(LOADERS)}")
+    if loader != "auto":
+        return loader
+    return "memory" if nbytes <= available_memory() // 2 else "stream"
+
+
+def load(artifact: Path, loader: str = "auto", cache_mb: float = 1024) -> Dataset:
+    """Open a dataset: 'memory' reads it whole, 'stream' leaves images and masks in Zarr behind a
+    `cache_mb` chunk cache, 'auto' chooses from its size and the free memory."""
     g = zarr.open_group(str(data_path(artifact)), mode="r")
     spec = read_spec(artifact)
-    extra = {}
+    how = choose_loader(loader, big_bytes(artifact))
+    cache = ChunkCache(int(cache_mb * 2**20))
+
+    def big(k: str, dtype: Any = None) -> Array:
+        if how == "stream":
+            return ZarrArray(g[k], k, cache, dtype)
+        return np.asarray(g[k][:]).astype(dtype or g[k].dtype, copy=False)
+
+    extra: dict[str, Any] = {}
     if spec.perturbed and "perturbed_images" in g:
-        extra = {k: np.asarray(g[k][:]) for k in ("perturbed_images", "perturbed_masks",
-                                                 "perturbed_cameras")}  # fmt: skip
+        extra = {"perturbed_images": big("perturbed_images"),
+                 "perturbed_masks": big("perturbed_masks", bool),
+                 "perturbed_cameras": np.asarray(g["perturbed_cameras"][:])}  # fmt: skip
     return Dataset(
         spec=spec,
-        images=np.asarray(g["images"][:]),
-        masks=np.asarray(g["masks"][:]).astype(bool),
+        images=big("images"),
+        masks=big("masks", bool),
         cameras=np.asarray(g["cameras"][:], dtype=np.float32),
         episode=np.asarray(g["episode"][:], dtype=np.int64),
         keypoints=np.asarray(g["keypoints"][:], dtype=np.float32) if "keypoints" in g else None,
@@ -118,6 +248,41 @@ def epoch_batches(indices: np.ndarray, batch: int, rng: np.random.Generator) -> 
     """Shuffled batches covering every index once (the last one may be smaller)."""
     perm = rng.permutation(indices)
     return [perm[i : i + batch] for i in range(0, len(perm), batch)]
+
+
+def prefetch(
+    items: Iterable[np.ndarray], make: Callable[[np.ndarray], Any], depth: int = 2
+) -> Iterator[tuple[np.ndarray, Any]]:
+    """(idx, make(idx)) for each idx of `items`, made up to `depth` ahead in a background thread
+    (reading a streamed batch overlaps the training step). Same order, same values as a loop."""
+    q: queue.Queue = queue.Queue(maxsize=depth)
+    stop = threading.Event()
+    end = object()
+
+    def work() -> None:
+        try:
+            for idx in items:
+                if stop.is_set():
+                    return
+                q.put((idx, make(idx)))
+            q.put(end)
+        except BaseException as e:  # handed to the consumer, raised there
+            q.put(e)
+
+    thread = threading.Thread(target=work, daemon=True)
+    thread.start()
+    try:
+        while (item := q.get()) is not end:
+            if isinstance(item, BaseException):
+                raise item
+            yield item
+    finally:
+        stop.set()
+        while thread.is_alive():  # unblock a producer waiting on a full queue
+            try:
+                q.get(timeout=0.05)
+            except queue.Empty:
+                pass
 
 
 def _t(x: np.ndarray | None, device: torch.device, scale: float | None = None) -> Tensor | None:
@@ -148,10 +313,12 @@ def write_synthetic(
     res: int = 16,
     perturbed: bool = False,
     seed: int = 0,
+    chunk: int = 1,
 ) -> Path:
     """A mujoco-free dataset in the collect schema: two Lambertian spheres (red, blue) at random
     places in a 0.5 m workspace, ray-traced analytically with the camera convention; masks are
-    the visible pixels of each sphere; two samples per episode. For tests and benchmarks."""
+    the visible pixels of each sphere; two samples per episode; `chunk` samples per Zarr chunk.
+    For tests and benchmarks."""
     from nerfrl.models import nerf
 
     rng = np.random.default_rng(seed)
@@ -216,7 +383,7 @@ def write_synthetic(
         "step": np.arange(n, dtype=np.int64) % 2,
     }
     for k, a in arrays.items():
-        g.create_array(k, data=a, chunks=(1, *a.shape[1:]))
+        g.create_array(k, data=a, chunks=(chunk, *a.shape[1:]))
     g.attrs.update(
         env="spheres", objects=["red", "blue"], views=views, res=[res, res],
         camera_names=[f"cam{v}" for v in range(views)], convention="P = K [R | t]",

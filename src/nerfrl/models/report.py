@@ -302,8 +302,11 @@ def encode_all(
     """Latents [N, m', k] of samples `idx`, in chunks (the encoder's current mode)."""
     from nerfrl.models.data import to_batch
 
+    order = np.argsort(idx, kind="stable")  # in store order: a streamed chunk is read once
     out = []
     for i in range(0, len(idx), 64):
-        b = to_batch(ds, idx[i : i + 64], device)
+        b = to_batch(ds, idx[order[i : i + 64]], device)
         out.append(encoder(b.images, b.masks, b.cameras).float().cpu().numpy())
-    return np.concatenate(out)
+    z = np.concatenate(out)
+    z[order] = z.copy()
+    return z

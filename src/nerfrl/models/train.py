@@ -19,7 +19,7 @@ from torch import Tensor
 
 from nerfrl.errors import ConfigError, check_device
 from nerfrl.models import AutoEncoder, ModelConfig, build_model, encoder_kwargs
-from nerfrl.models.data import Batch, Dataset, epoch_batches, split, to_batch
+from nerfrl.models.data import Batch, Dataset, epoch_batches, prefetch, split, to_batch
 
 # Model fields older pretrain artifacts predate, with the values those artifacts were built with
 # (version 1 had no `norm` and used GroupNorm; version 3 added the rest).
@@ -211,13 +211,13 @@ def train(cfg: Any, ds: Dataset, out_dir: Path, progress: bool = True) -> dict[s
         per_epoch = -(-len(train_idx) // cfg.batch)
         task = bar.add_task(f"pretrain {cfg.encoder}+{cfg.decoder}", total=cfg.epochs * per_epoch)
         for epoch in range(1, cfg.epochs + 1):
-            for idx in epoch_batches(train_idx, cfg.batch, rng):
-                if len(idx) < 2 and not model.decoder.reconstructs:
-                    continue  # InfoNCE needs negatives
+            batches = [idx for idx in epoch_batches(train_idx, cfg.batch, rng)
+                       if len(idx) > 1 or model.decoder.reconstructs]  # InfoNCE needs negatives
+            for _, batch in prefetch(batches, lambda idx: to_batch(ds, idx)):
                 t_step = time.perf_counter()
                 for group in opt.param_groups:
                     group["lr"] = lr_at(cfg, step)
-                batch = to_batch(ds, idx, device)
+                batch = batch.to(device)
                 with torch.autocast(device.type, dtype=dtype, enabled=amp):
                     loss, _ = model.loss(batch)
                 opt.zero_grad(set_to_none=True)
@@ -265,6 +265,10 @@ def train(cfg: Any, ds: Dataset, out_dir: Path, progress: bool = True) -> dict[s
         "train_samples": len(train_idx),
         "val_samples": len(val_idx),
         "val_episodes": len(np.unique(ds.episode[val_idx])),
+        "loader": "stream" if ds.streamed else "memory",
+        **({"cache_peak_mb": ds.cache.peak_bytes / 2**20,
+            "cache_hit_rate": ds.cache.hits / max(1, ds.cache.hits + ds.cache.misses)}
+           if ds.cache else {}),  # fmt: skip
         **{k: float(v) for k, v in final.items() if k not in ("step", "epoch")},
         **{f"untrained_{k}": untrained[k] for k in HEADLINE if k in untrained},
     }

@@ -37,7 +37,7 @@ STAGES: dict[str, str] = {
 }
 
 # Fields that choose *how* a result is computed, never *what* it is: recorded, not hashed.
-RUNTIME_FIELDS = frozenset({"device", "workers"})
+RUNTIME_FIELDS = frozenset({"device", "workers", "loader", "cache_mb"})
 
 
 @dataclass(frozen=True)

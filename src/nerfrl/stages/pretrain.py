@@ -10,6 +10,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from nerfrl.errors import check_fields
+from nerfrl.names import LOADERS
 
 VERSION = 3  # 3: the representation report, best by loss-region PSNR, epochs=0 (2: BatchNorm)
 INPUTS: dict[str, str] = {"data": "collect"}
@@ -58,6 +59,8 @@ class Config:
     amp: bool = True  # bf16/fp16 autocast (CUDA only)
     seed: int = 0  # initialisation, batches, rays and the train/val split
     device: str = "auto"  # auto | cpu | cuda (not part of the artifact id)
+    loader: str = "auto"  # memory | stream (Zarr) | auto: memory if it fits in half the free RAM
+    cache_mb: float = 1024.0  # streaming: decompressed chunks kept in memory (not part of the id)
 
     def __post_init__(self) -> None:
         from nerfrl.models import validate
@@ -68,10 +71,11 @@ class Config:
                       "val_samples", "checkpoints", "grid"),
             nonnegative=("epochs", "importance", "dilate", "freqs", "embed", "field_cube",
                          "enc_res", "mask_weight", "warmup", "minutes", "curl_view",
-                         "report_every", "seed"),
+                         "report_every", "seed", "cache_mb"),
             fraction=("fg_fraction", "val_fraction"),
             choices={"cnn": ("resnet18", "convnet"), "pool": ("mean", "flatten"),
-                     "condition": ("input", "every"), "balance": ("pixels", "objects")},
+                     "condition": ("input", "every"), "balance": ("pixels", "objects"),
+                     "loader": LOADERS},
         )  # fmt: skip
         validate(self.encoder, self.decoder, self.norm)
 
@@ -107,6 +111,6 @@ def run(cfg: Config, inputs: dict[str, Path], out_dir: Path) -> dict:
     from nerfrl.models.data import load
     from nerfrl.models.train import train
 
-    metrics = train(cfg, load(Path(inputs["data"])), out_dir)
+    metrics = train(cfg, load(Path(inputs["data"]), cfg.loader, cfg.cache_mb), out_dir)
     (out_dir / "metrics.json").write_text(json.dumps(metrics, indent=1))
     return metrics
