@@ -40,6 +40,8 @@ CASES: list[tuple[tuple[str, ...], str]] = [
     (("render", "{pretrain}", "--views", "7"), "views = [7]; valid: 0..3"),
     (("render", "{pretrain}", "--mesh", "--mesh-res", "4"), "mesh_res = 4 is invalid; valid: >= 8"),
     (("render", "{collect}"), "is a collect artifact; expected a pretrain one"),
+    (("render", "{pretrain}", "--checkpoint", "7"), "checkpoint '7' not found; valid: best, last"),
+    (("eval", "--policy", "{ppo}", "--checkpoint", "final"), "valid: best, last or a number"),
     (("ppo", "--encoder", "{freeze}", "--steps", "0"), "steps = 0 is invalid; valid: > 0"),
     (("ppo", "--encoder", "{freeze}", "--batch-size", "1"), "batch_size >= 2"),
     (("ppo", "--state", "keypoints", "--env", "push", "--seed", "1000"), "seed < 1000"),

@@ -99,6 +99,17 @@ def test_a_method_table_overrides_only_that_methods_nodes() -> None:
             Experiment.from_dict({"envs": ["door"], "methods": ["comp+image", "keypoints"], **bad})
 
 
+def test_a_render_table_adds_surfaces_for_every_nerf_checkpoint() -> None:
+    raw = {"envs": ["mug"], "methods": ["comp+image", "conv-c"], "checkpoints": ["10", "best"],
+           "render": {"mesh": True, "geometry": 8}}  # fmt: skip
+    renders = [n for n in expand(Experiment.from_dict(raw)).nodes if n.stage == "render"]
+    assert sorted((n.label, n.cfg.checkpoint) for n in renders) == [
+        ("mug comp+image @10 render", "10"), ("mug comp+image @best render", "best")]
+    assert all(n.cfg.mesh and n.cfg.geometry == 8 for n in renders)
+    del raw["render"]
+    assert not any(n.stage == "render" for n in expand(Experiment.from_dict(raw)).nodes)
+
+
 def test_bad_experiment_files_are_clear_errors(tmp_path: Path) -> None:
     with pytest.raises(ConfigError, match="unknown method 'nerf'; valid: comp\\+field"):
         Experiment.from_dict({"envs": ["push"], "methods": ["nerf"]})

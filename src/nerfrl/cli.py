@@ -411,6 +411,16 @@ def run_experiment(
         out.print(learned)
         for r in encoders:
             out.print(f"{r['encoder']}: " + ", ".join(str(p) for p in r["figures"]))
+    geometry = experiment.geometry_rows(plan, store)
+    if geometry:
+        objects = sorted(k[4:] for k in geometry[0] if k.startswith("iou_") and k != "iou_mean")
+        shapes = Table(title=f"{exp.name}: geometry of the extracted surfaces (held-out samples)")
+        for col in ("render", "epoch", *(f"IoU {o}" for o in objects), "Chamfer mean (mm)"):
+            shapes.add_column(col)
+        for r in geometry:
+            shapes.add_row(r["render"], str(r["epoch"]), *(f"{r[f'iou_{o}']:.2f}" for o in objects),
+                           f"{r['chamfer_mm_mean']:.1f}")  # fmt: skip
+        out.print(shapes)
     for env, node in plan.compares.items():
         a = store.find("compare", node.id)
         plots = sorted(a.path.glob("*.png")) if a else []

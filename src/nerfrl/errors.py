@@ -30,7 +30,7 @@ def check_fields(cfg: Any, *, positive: Iterable[str] = (), nonnegative: Iterabl
                  ) -> None:  # fmt: skip
     """Raise ConfigError naming the first field out of its range and the valid range:
     `positive` (> 0; every element of a tuple), `nonnegative` (>= 0), `fraction` (in [0, 1]),
-    `choices` (one of the listed values)."""
+    `choices` (one of the listed values); a `checkpoint` is best, last or a number."""
     values = {f.name: getattr(cfg, f.name) for f in dataclasses.fields(cfg)}
 
     def bad(name: str, rule: str) -> ConfigError:
@@ -53,6 +53,10 @@ def check_fields(cfg: Any, *, positive: Iterable[str] = (), nonnegative: Iterabl
         valid = tuple(valid)
         if values[name] not in valid:
             raise bad(name, ", ".join(map(str, valid)))
+    if isinstance(values.get("checkpoint"), str):
+        c = values["checkpoint"]
+        if c not in ("best", "last") and not c.isdigit():
+            raise bad("checkpoint", "best, last or a number (an epoch; a step for eval)")
     if "device" in values:
         check_device(values["device"], _name(cfg))
 

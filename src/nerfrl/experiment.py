@@ -23,8 +23,8 @@ from nerfrl.names import ENV_NAMES, METHODS
 from nerfrl.stages import ConfigError, split_params
 from nerfrl.store import Store, artifact_id
 
-STAGE_SECTIONS = ("collect", "pretrain", "freeze", "ppo", "eval")
-PER_METHOD = ("pretrain", "freeze", "ppo")  # stages whose nodes belong to one method
+STAGE_SECTIONS = ("collect", "pretrain", "freeze", "render", "ppo", "eval")
+PER_METHOD = ("pretrain", "freeze", "render", "ppo")  # stages whose nodes belong to one method
 
 
 @dataclass(frozen=True)
@@ -157,6 +157,9 @@ def expand(exp: Experiment) -> Plan:
                 for ckpt in exp.checkpoints:
                     frz = add("freeze", f"{env} {m} @{ckpt}", {"pretrain": pre}, method=m,
                               checkpoint=ckpt)  # fmt: skip
+                    if "render" in exp.overrides and str(decoder).endswith("-nerf"):
+                        add("render", f"{env} {m} @{ckpt} render", {"pretrain": pre}, method=m,
+                            checkpoint=ckpt)  # fmt: skip
                     for seed in exp.seeds:
                         runs.append(
                             add(
@@ -346,6 +349,19 @@ def encoder_rows(plan: Plan, store: Store) -> list[dict[str, Any]]:
             "untrained_mlp_r2": m.get("untrained_mlp_r2_mean", float("nan")),
             "figures": [p for p in (a.path / "quality.png", *grids[-1:]) if p.exists()],
         })  # fmt: skip
+    return rows
+
+
+def geometry_rows(plan: Plan, store: Store) -> list[dict[str, Any]]:
+    """Per built render node with --geometry: its checkpoint's epoch and per-object accuracy."""
+    rows = []
+    for n in plan.nodes:
+        if n.stage != "render" or (a := store.find("render", n.id)) is None:
+            continue
+        m = a.manifest.get("metrics", {})
+        if "iou_mean" in m:
+            rows.append({"render": n.label, "epoch": m["epoch"],
+                         **{k: m[k] for k in m if k.startswith(("iou_", "chamfer_mm_"))}})
     return rows
 
 

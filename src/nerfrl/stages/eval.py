@@ -51,9 +51,6 @@ class Config:
         check_fields(self, positive=("episodes", "patch_frac", "n_envs"),
                      nonnegative=("video", "seed"), fraction=("patch_frac",),
                      choices={"mask_perturb": ("none", "low", "high")})  # fmt: skip
-        if self.checkpoint not in ("best", "last") and not self.checkpoint.isdigit():
-            raise ConfigError(f"eval: checkpoint = {self.checkpoint!r} is invalid; "
-                              "valid: best, last or a step number")  # fmt: skip
 
 
 PRESETS: dict[str, dict[str, Any]] = {

@@ -9,7 +9,7 @@ import json
 from dataclasses import asdict, dataclass
 from pathlib import Path
 
-from nerfrl.errors import ConfigError, check_fields
+from nerfrl.errors import check_fields
 from nerfrl.names import method_label
 
 VERSION = 2  # 2: per-object probes (linear, kNN) on held-out episodes and an optional dataset
@@ -27,9 +27,6 @@ class Config:
 
     def __post_init__(self) -> None:
         check_fields(self, positive=("probe_fit",))
-        if self.checkpoint not in ("best", "last") and not self.checkpoint.isdigit():
-            raise ConfigError(f"freeze: checkpoint = {self.checkpoint!r} is invalid; "
-                              "valid: best, last or an epoch number")  # fmt: skip
 
 
 PRESETS: dict[str, dict[str, object]] = {"tiny": {}, "cpu": {}, "paper": {}}

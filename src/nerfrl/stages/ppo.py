@@ -71,7 +71,9 @@ class Config:
 PRESETS: dict[str, dict[str, Any]] = {
     "tiny": {"steps": 2048, "eval_every": 1024, "eval_episodes": 5, "checkpoint_every": 1024,
              "n_steps": 256},
-    "cpu": {"steps": 300_000, "eval_every": 30_000},
+    # standardised latents: on door 3 of 3 seeds learn (0.92 at 122,880 steps) against 1 of 2
+    # unstandardised (0.00 and 0.97), README "RL results on this machine"
+    "cpu": {"steps": 300_000, "eval_every": 30_000, "normalize": True},
     "paper": {},  # the defaults are the paper's
 }
 

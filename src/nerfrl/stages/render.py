@@ -13,7 +13,7 @@ from pathlib import Path
 
 from nerfrl.errors import ConfigError, check_fields
 
-VERSION = 2  # 2: --mesh (surfaces from the density fields and their geometric accuracy)
+VERSION = 3  # 3: --checkpoint (2: --mesh, surfaces from the density fields and their accuracy)
 INPUTS: dict[str, str] = {"pretrain": "pretrain"}
 SUMMARY: tuple[str, ...] = ("sample", "orbit", "frames")
 
@@ -22,6 +22,7 @@ SUMMARY: tuple[str, ...] = ("sample", "orbit", "frames")
 class Config:
     """What to render."""
 
+    checkpoint: str = "best"  # which of the pretrain's checkpoints: best | last | a kept epoch
     sample: int = 0  # dataset index
     views: tuple[int, ...] = ()  # input views to render (empty: all)
     orbit: bool = True  # also an orbit GIF of novel views
@@ -72,12 +73,14 @@ def check(cfg: Config, inputs: dict[str, Path]) -> None:
     import zarr
 
     from nerfrl.models.decoders import DECODERS
+    from nerfrl.models.train import checkpoint_epoch
 
     info = json.loads((Path(inputs["pretrain"]) / "model.json").read_text())
     if DECODERS[info["decoder"]].kind != "nerf":
         nerfs = [k for k, d in DECODERS.items() if d.kind == "nerf"]
         raise ConfigError(f"render needs a NeRF decoder ({', '.join(nerfs)}), "
                           f"this artifact has {info['decoder']!r}")  # fmt: skip
+    checkpoint_epoch(Path(inputs["pretrain"]), cfg.checkpoint)  # one that exists
     images = zarr.open_group(Path(inputs["pretrain.data"]) / "data.zarr", mode="r")["images"]
     n, v = images.shape[:2]
     if not 0 <= cfg.sample < n:
@@ -99,7 +102,7 @@ def run(cfg: Config, inputs: dict[str, Path], out_dir: Path) -> dict:
     pre = Path(inputs["pretrain"])
     data_dir = Path(inputs["pretrain.data"])
     device = resolve_device(cfg.device)
-    model, _, epoch = load_checkpoint(pre, "best")
+    model, _, epoch = load_checkpoint(pre, cfg.checkpoint)
     model = model.to(device)
     ds = load(data_dir)
     views = list(cfg.views) or list(range(ds.spec.views))
