@@ -117,7 +117,7 @@ def test_demo_at_an_even_smaller_size_runs_end_to_end_and_then_reuses(tmp_path: 
     assert {n.id for n in plan.nodes} <= {a.id for a in s.artifacts()}
     assert "final success" in o.getvalue() and ".png" in o.getvalue()
     assert "door comp+image: " in o.getvalue() and "quality.png" in o.getvalue()
-    assert "door comp+image @best render" in o.getvalue()  # the surfaces' geometry table
+    assert "IoU pusher" in o.getvalue()  # the table of the surfaces' geometry
     steps = {n.label: s.find("ppo", n.id).manifest["metrics"]["steps"]
              for n in plan.nodes if n.stage == "ppo"}  # fmt: skip
     assert steps["door keypoints seed 0"] > steps["door comp+image @best seed 0"]

@@ -415,10 +415,11 @@ def run_experiment(
     if geometry:
         objects = sorted(k[4:] for k in geometry[0] if k.startswith("iou_") and k != "iou_mean")
         shapes = Table(title=f"{exp.name}: geometry of the extracted surfaces (held-out samples)")
-        for col in ("render", "epoch", *(f"IoU {o}" for o in objects), "Chamfer mean (mm)"):
+        for col in ("encoder", "epoch", *(f"IoU {o}" for o in objects), "Chamfer mean (mm)"):
             shapes.add_column(col)
         for r in geometry:
-            shapes.add_row(r["render"], str(r["epoch"]), *(f"{r[f'iou_{o}']:.2f}" for o in objects),
+            shapes.add_row(r["render"].removesuffix(" render"), str(r["epoch"]),
+                           *(f"{r[f'iou_{o}']:.2f}" for o in objects),
                            f"{r['chamfer_mm_mean']:.1f}")  # fmt: skip
         out.print(shapes)
     for env, node in plan.compares.items():

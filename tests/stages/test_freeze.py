@@ -75,6 +75,20 @@ def test_freeze_rejects_unknown_checkpoint(pretrained: Path, tmp_path: Path) -> 
         freeze.run(freeze.Config(checkpoint="7"), lineage(pretrained), tmp_path)
 
 
+def test_freeze_of_a_streamed_dataset_is_the_same(
+    pretrained: Path, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    from nerfrl.models import data
+
+    out = {}
+    for name, free in (("memory", 2**40), ("stream", 0)):  # auto decides from the free memory
+        monkeypatch.setattr(data, "available_memory", lambda free=free: free)
+        (tmp_path / name).mkdir()
+        freeze.run(freeze.Config(), lineage(pretrained), tmp_path / name)
+        out[name] = (tmp_path / name / "latent_stats.npz").read_bytes()
+    assert out["memory"] == out["stream"]
+
+
 def test_render_writes_views_and_orbit(pretrained: Path, tmp_path: Path) -> None:
     metrics = render.run(render.Config(frames=3), lineage(pretrained), tmp_path)
     assert metrics == {"epoch": 1, "views": 2, "frames": 3, "objects": 2}

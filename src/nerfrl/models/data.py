@@ -122,6 +122,7 @@ class Dataset:
 
     @property
     def streamed(self) -> bool:
+        """Images and masks are read from the store as needed."""
         return isinstance(self.images, ZarrArray)
 
     @property
