@@ -81,10 +81,8 @@ def test_changing_one_budget_changes_only_downstream_ids() -> None:
     b = {n.label: n.id for n in expand(Experiment.from_dict(raw)).nodes}
     assert a.keys() == b.keys()
     changed = {k for k in a if a[k] != b[k]}
-    assert changed and all(k.split(" ")[-1] in {"compare"} or "seed" in k for k in changed)
-    assert not any(k.startswith(tuple(raw["envs"])) and ":" in k or k.endswith("comp+image")
-                   for k in changed)  # fmt: skip
-    assert "door keypoints seed 0" not in changed  # its own [ppo.keypoints] steps stay
+    # the dataset and encoder stay; the comp+image run keeps its own [ppo."comp+image"] steps
+    assert changed == {"door compare", "door keypoints seed 0", "door random seed 0"}
 
 
 def test_a_method_table_overrides_only_that_methods_nodes() -> None:
