@@ -12,7 +12,7 @@ import json
 import subprocess
 import sys
 import tomllib
-from collections.abc import Callable, Mapping
+from collections.abc import Callable, Iterator, Mapping
 from concurrent.futures import FIRST_COMPLETED, Future, ThreadPoolExecutor, wait
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -21,7 +21,7 @@ from typing import Any
 from nerfrl import stages
 from nerfrl.names import ENV_NAMES, METHODS
 from nerfrl.stages import ConfigError, split_params
-from nerfrl.store import Store, artifact_id
+from nerfrl.store import Artifact, Store, artifact_id
 
 STAGE_SECTIONS = ("collect", "pretrain", "freeze", "render", "ppo", "eval")
 PER_METHOD = ("pretrain", "freeze", "render", "ppo")  # stages whose nodes belong to one method
@@ -317,15 +317,19 @@ def _ray_node(payload: tuple, *deps: str) -> str:
     return run_node(*payload)
 
 
+def _built(plan: Plan, store: Store, stage: str) -> Iterator[tuple[Node, Artifact, dict]]:
+    """(node, artifact, its metrics) for each of the plan's `stage` nodes the store holds."""
+    for n in plan.nodes:
+        if n.stage == stage and (a := store.find(stage, n.id)) is not None:
+            yield n, a, a.manifest.get("metrics", {})
+
+
 def summary_rows(plan: Plan, store: Store) -> list[dict[str, Any]]:
     """Per env and method: mean final success over the seeds of the built ppo runs."""
     groups: dict[tuple[str, str], list[float]] = {}
-    for n in plan.nodes:
-        if n.stage != "ppo" or (a := store.find("ppo", n.id)) is None:
-            continue
+    for n, _, metrics in _built(plan, store, "ppo"):
         label = n.label.rsplit(" seed ", 1)[0]
         env, method = label.split(" ", 1)
-        metrics = a.manifest.get("metrics", {})
         groups.setdefault((env, method), []).append(float(metrics.get("final_success", 0.0)))
     return [
         {"env": e, "method": m, "seeds": len(v), "final_success": sum(v) / len(v)}
@@ -336,10 +340,7 @@ def summary_rows(plan: Plan, store: Store) -> list[dict[str, Any]]:
 def encoder_rows(plan: Plan, store: Store) -> list[dict[str, Any]]:
     """Per built pretrain node: its last representation report's headline and its figures."""
     rows = []
-    for n in plan.nodes:
-        if n.stage != "pretrain" or (a := store.find("pretrain", n.id)) is None:
-            continue
-        m = a.manifest.get("metrics", {})
+    for n, a, m in _built(plan, store, "pretrain"):
         grids = sorted((a.path / "grids").glob("*.png"))
         rows.append({
             "encoder": n.label, "minutes": m.get("train_minutes", float("nan")),
@@ -354,15 +355,9 @@ def encoder_rows(plan: Plan, store: Store) -> list[dict[str, Any]]:
 
 def geometry_rows(plan: Plan, store: Store) -> list[dict[str, Any]]:
     """Per built render node with --geometry: its checkpoint's epoch and per-object accuracy."""
-    rows = []
-    for n in plan.nodes:
-        if n.stage != "render" or (a := store.find("render", n.id)) is None:
-            continue
-        m = a.manifest.get("metrics", {})
-        if "iou_mean" in m:
-            rows.append({"render": n.label, "epoch": m["epoch"],
-                         **{k: m[k] for k in m if k.startswith(("iou_", "chamfer_mm_"))}})
-    return rows
+    return [{"render": n.label, "epoch": m["epoch"],
+             **{k: m[k] for k in m if k.startswith(("iou_", "chamfer_mm_"))}}
+            for n, _, m in _built(plan, store, "render") if "iou_mean" in m]  # fmt: skip
 
 
 def _main(argv: list[str]) -> int:

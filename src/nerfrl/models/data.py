@@ -186,9 +186,10 @@ def available_memory() -> int:
     return os.sysconf("SC_PAGE_SIZE") * os.sysconf("SC_PHYS_PAGES")
 
 
-def big_bytes(artifact: Path) -> int:
+def big_bytes(artifact: Path | zarr.Group) -> int:
     """Uncompressed bytes of a dataset's images and masks (what streaming keeps out of RAM)."""
-    g = zarr.open_group(str(data_path(artifact)), mode="r")
+    g = artifact if isinstance(artifact, zarr.Group) else zarr.open_group(
+        str(data_path(artifact)), mode="r")
     return sum(int(np.prod(g[k].shape)) * np.dtype(g[k].dtype).itemsize
                for k in STREAMED if k in g)  # fmt: skip
 
@@ -207,7 +208,7 @@ def load(artifact: Path, loader: str = "auto", cache_mb: float = 1024) -> Datase
     `cache_mb` chunk cache, 'auto' chooses from its size and the free memory."""
     g = zarr.open_group(str(data_path(artifact)), mode="r")
     spec = read_spec(artifact)
-    how = choose_loader(loader, big_bytes(artifact))
+    how = choose_loader(loader, big_bytes(g))
     cache = ChunkCache(int(cache_mb * 2**20))
 
     def big(k: str, dtype: Any = None) -> Array:
