@@ -10,6 +10,10 @@ ENV_NAMES: tuple[str, ...] = ("mug", "push", "door")
 """== nerfrl.envs.ENVS keys (a test holds them equal)."""
 LOADERS: tuple[str, ...] = ("auto", "memory", "stream")
 """How a dataset is read for training (models.data.load)."""
+CONDITIONS: tuple[str, ...] = ("input", "every", "film")
+"""Where a NeRF field's latent enters its MLP (models.decoders.nerf.LatentField)."""
+BALANCES: tuple[str, ...] = ("pixels", "objects", "edges", "colours")
+"""How a NeRF decoder draws its loss-region rays (models.decoders.nerf.NerfDecoder)."""
 
 
 @dataclass(frozen=True)

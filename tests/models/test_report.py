@@ -67,3 +67,19 @@ def test_reporter_scores_a_model_on_held_out_episodes(dataset: Dataset) -> None:
         assert np.isfinite(out[key]), key
     assert {"linear_red_x", "knn_blue_z"} <= set(out)  # synthetic spheres: keypoint j, object j
     assert out == reporter(model)  # fixed samples, pixels and probe sets
+
+
+def test_error_shares_say_which_object_holds_the_region_error(dataset: Dataset) -> None:
+    train, val = split(dataset.episode, 0.34, 0)
+    reporter = R.Reporter(dataset, train, val, samples=4, pixels=64, fit=4)
+    first = reporter.region_owner == 0
+    assert first.any() and (reporter.region_owner == -1).any()
+    pred = reporter.target.clone()
+    pred[:, :, reporter.n_uniform :][first] += 0.3  # wrong only on the first object's pixels
+    shares = reporter.error_shares(pred)
+    assert set(shares) == {f"error_share_{o}" for o in (*reporter.objects, "background")}
+    assert shares[f"error_share_{reporter.objects[0]}"] == pytest.approx(1.0)
+    assert sum(shares.values()) == pytest.approx(1.0)
+    out = reporter(build_model(tiny(encoder="image", decoder="comp-nerf"), dataset.spec))
+    assert sum(out[f"error_share_{o}"] for o in (*reporter.objects, "background")) == (
+        pytest.approx(1.0))

@@ -225,6 +225,11 @@ class Reporter:
             self.batch.cameras.reshape(b * v, 3, 4), pix.reshape(b * v, 2 * pixels, 2)
         )
         self.target = self._gather(self.batch.target)
+        # which object (or the background) each loss-region pixel shows: where the error is
+        owner = self.batch.masks.flatten(3).gather(
+            3, self.pixels[:, :, None, pixels:].expand(-1, -1, self.batch.masks.shape[2], -1))
+        covered = owner.amax(2) > 0.5
+        self.region_owner = torch.where(covered, owner.argmax(2), -1)  # [B, V, P]
         some = train_idx[:2000]
         mean = (ds.images[some] / 255.0 * ds.masks[some].any(2)[..., None]).mean(0)
         mean_image = self._gather(torch.from_numpy(mean).float()[None].expand(b, -1, -1, -1, -1))
@@ -251,6 +256,15 @@ class Reporter:
         region = float((pred[:, :, u:] - self.target[:, :, u:]).pow(2).mean())
         return {f"{name}psnr_region": psnr_of(region), f"{name}psnr_full": psnr_of(full)}
 
+    def error_shares(self, pred: Tensor) -> dict[str, float]:
+        """Each object's (and the background's) share of the loss region's squared error:
+        `error_share_<object>`, `error_share_background`, summing to 1."""
+        err = (pred[:, :, self.n_uniform :] - self.target[:, :, self.n_uniform :]).pow(2).sum(-1)
+        total = float(err.sum().clamp_min(1e-12))
+        owners = {name: j for j, name in enumerate(self.objects)} | {"background": -1}
+        return {f"error_share_{name}": float(err[self.region_owner == j].sum()) / total
+                for name, j in owners.items()}  # fmt: skip
+
     @torch.no_grad()
     def __call__(
         self, model: torch.nn.Module, device: torch.device | str = "cpu"
@@ -264,9 +278,11 @@ class Reporter:
             if dec.reconstructs:
                 b = self.batch
                 z = model.encoder(b.images.to(device), b.masks.to(device), b.cameras.to(device))
-                out |= self._psnrs("", self._render(dec, z, device))
+                pred = self._render(dec, z, device)
+                out |= self._psnrs("", pred)
                 out |= self.baselines
                 out["psnr_region_gain"] = out["psnr_region"] - out["mean_psnr_region"]
+                out |= self.error_shares(pred)
             if self.targets is not None:
                 out |= self.probes(model.encoder, device)
             return out

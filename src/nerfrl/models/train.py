@@ -107,15 +107,15 @@ def plot_loss(path: Path, steps: list[int], losses: list[float]) -> None:
 
 
 def plot_quality(path: Path, rows: list[dict[str, float]]) -> None:
-    """Time to quality: loss-region PSNR gain over the mean image, and each object's mean MLP
-    probe R^2 (held-out episodes) against training minutes."""
+    """Time to quality: loss-region PSNR gain over the mean image, each object's mean MLP probe
+    R^2 (held-out episodes) and each object's share of the region's error against minutes."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
     minutes = [r["train_minutes"] for r in rows]
-    fig, axes = plt.subplots(1, 2, figsize=(9, 3.2))
+    fig, axes = plt.subplots(1, 3, figsize=(13, 3.2))
     if "psnr_region_gain" in rows[0]:
         axes[0].plot(minutes, [r["psnr_region_gain"] for r in rows], "o-", ms=3)
         axes[0].axhline(0, color="grey", lw=0.8, ls="--")
@@ -131,6 +131,13 @@ def plot_quality(path: Path, rows: list[dict[str, float]]) -> None:
     axes[1].set_ylim(-1, 1)
     if objects:
         axes[1].legend(fontsize=7)
+    shares = [k for k in rows[0] if k.startswith("error_share_")]
+    for k in shares:
+        axes[2].plot(minutes, [r[k] for r in rows], "o-", ms=3, label=k[len("error_share_"):])
+    axes[2].set(xlabel="training minutes", ylabel="share of the loss-region error")
+    axes[2].set_ylim(0, 1)
+    if shares:
+        axes[2].legend(fontsize=7)
     fig.tight_layout()
     fig.savefig(path, dpi=120)
     plt.close(fig)

@@ -10,9 +10,9 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from nerfrl.errors import check_fields
-from nerfrl.names import LOADERS
+from nerfrl.names import BALANCES, CONDITIONS, LOADERS
 
-VERSION = 3  # 3: the representation report, best by loss-region PSNR, epochs=0 (2: BatchNorm)
+VERSION = 4  # 4: each object's share of the region's error (3: the report, epochs=0)
 INPUTS: dict[str, str] = {"data": "collect"}
 SUMMARY: tuple[str, ...] = ("encoder", "decoder", "epochs", "rays", "samples")
 
@@ -44,10 +44,11 @@ class Config:
     cnn: str = "resnet18"  # image encoder backbone: resnet18 | convnet
     pool: str = "mean"  # image encoder CNN map -> feature: mean (global pooling) | flatten
     hidden: int = 256  # image encoder per-view feature width (the authors': 128)
-    condition: str = "input"  # where z enters the NeRF MLP: input (first layer) | every layer
+    condition: str = "input"  # z in the NeRF MLP: input (first layer) | every (layer) | film
     sigma_bias: float = -3.0  # NeRF density output bias at initialisation
     rgb_bias: float = -3.0  # NeRF colour output bias at initialisation (sigmoid: 0.05)
-    balance: str = "pixels"  # loss-region rays: pixels (by area) | objects (equal per object)
+    balance: str = "pixels"  # region rays: pixels (by area) | objects (equal per object) | edges
+    # (objects + the target's edges) | colours (objects, half by inverse colour frequency)
     mask_weight: float = 0.0  # weight of the per-object silhouette loss (paper: none)
     warmup: int = 0  # steps of linear learning-rate warm-up
     minutes: float = 0.0  # stop after this much training time (0: none; machine-dependent)
@@ -74,7 +75,7 @@ class Config:
                          "report_every", "seed", "cache_mb"),
             fraction=("fg_fraction", "val_fraction"),
             choices={"cnn": ("resnet18", "convnet"), "pool": ("mean", "flatten"),
-                     "condition": ("input", "every"), "balance": ("pixels", "objects"),
+                     "condition": CONDITIONS, "balance": BALANCES,
                      "loader": LOADERS},
         )  # fmt: skip
         validate(self.encoder, self.decoder, self.norm)

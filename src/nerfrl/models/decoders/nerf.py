@@ -10,6 +10,7 @@ from torch.nn import functional as F
 
 from nerfrl.models import nerf
 from nerfrl.models.data import Batch
+from nerfrl.names import BALANCES, CONDITIONS
 
 
 class FieldConfig(Protocol):
@@ -36,8 +37,35 @@ class NerfConfig(FieldConfig, Protocol):
     balance: str
     mask_weight: float
 
-CONDITIONS = ("input", "every")
-BALANCES = ("pixels", "objects")
+
+
+def colour_balanced(images: Tensor, masks: Tensor, hit: Tensor, levels: int = 4) -> Tensor:
+    """Per object, a pixel density over its mask that gives every colour present (each channel
+    quantised to `levels`) an equal share: a small part in a colour of its own (the door's
+    handle) is drawn as often as the large part around it.
+
+    images [B, H, W, 3] in [0, 1]; masks [B, m, H, W]; hit [B, H*W] -> [B, m, H*W], rows sum to
+    1 (or 0 for an absent object)."""
+    q = (images.clamp(0, 1) * (levels - 0.001)).long().flatten(1, 2)  # [B, HW, 3]
+    code = (q[..., 0] * levels + q[..., 1]) * levels + q[..., 2]  # [B, HW]
+    own = masks.float().flatten(2) * hit[:, None]  # [B, m, HW]
+    bins = levels**3
+    counts = torch.zeros(*own.shape[:2], bins, device=own.device)
+    counts.scatter_add_(2, code[:, None].expand_as(own), own)
+    present = (counts > 0).float().sum(2, keepdim=True).clamp_min(1)
+    per_pixel = counts.gather(2, code[:, None].expand_as(own)).clamp_min(1e-6)
+    return own / per_pixel / present
+
+
+def edge_density(images: Tensor, masks: Tensor, hit: Tensor, step: float = 0.1) -> Tensor:
+    """A pixel density over the edges of the target I o M: pixels whose 3x3 neighbourhood's
+    colour spans more than `step` in some channel (silhouettes, a handle on its door).
+
+    images [B, H, W, 3]; masks [B, m, H, W]; hit [B, H*W] -> [B, H*W], rows sum to 1 or 0."""
+    target = (images * masks.amax(1)[..., None]).permute(0, 3, 1, 2)  # [B, 3, H, W]
+    span = F.max_pool2d(target, 3, 1, 1) + F.max_pool2d(-target, 3, 1, 1)
+    edges = (span.amax(1) > step).float().flatten(1) * hit
+    return edges / edges.sum(1, keepdim=True).clamp_min(1)
 
 
 class LatentField(nn.Module):
@@ -62,8 +90,10 @@ class LatentField(nn.Module):
         d_x = 3 * (1 + 2 * cfg.freqs)
         self.embed = nn.Sequential(nn.Linear(d_x, embed), nn.ReLU()) if embed else nn.Identity()
         self.inp = nn.Linear(embed or d_x, width)
-        self.every = cfg.condition == "every"
-        self.lat = nn.Linear(latent, width * (cfg.depth if self.every else 1), bias=False)
+        self.every, self.film = cfg.condition in ("every", "film"), cfg.condition == "film"
+        per_layer = 2 if self.film else 1  # film: a scale beside every shift
+        self.lat = nn.Linear(latent, width * (cfg.depth * per_layer if self.every else 1),
+                             bias=False)
         self.hidden = nn.ModuleList(nn.Linear(width, width) for _ in range(cfg.depth - 1))
         self.out = nn.Linear(width, 4)
         s, c = cfg.sigma_bias, cfg.rgb_bias
@@ -73,11 +103,15 @@ class LatentField(nn.Module):
     def forward(self, x: Tensor, z: Tensor) -> tuple[Tensor, Tensor]:
         """x: [B, P, 3] normalised to [-1, 1]; z: [B, m, k] -> sigma [B, m, P], rgb [B, m, P, 3]."""
         zs = self.lat(z)[:, :, None].split(self.width, -1)
-        h = self.inp(self.embed(nerf.positional_encoding(x, self.freqs)))[:, None] + zs[0]
+        shifts, scales = (zs[0::2], zs[1::2]) if self.film else (zs, None)
+        h = self.inp(self.embed(nerf.positional_encoding(x, self.freqs)))[:, None]
+        h = h * (1 + scales[0]) + shifts[0] if scales else h + shifts[0]
         for i, layer in enumerate(self.hidden):
             h = layer(torch.relu(h))
-            if self.every:
-                h = h + zs[i + 1]
+            if scales:
+                h = h * (1 + scales[i + 1]) + shifts[i + 1]
+            elif self.every:
+                h = h + shifts[i + 1]
         out = self.out(torch.relu(h))
         return F.softplus(out[..., 0]), torch.sigmoid(out[..., 1:])
 
@@ -96,7 +130,10 @@ class NerfDecoder(nn.Module):
     Training rays come from the loss region, the union mask dilated by `dilate` pixels (the
     authors: 29 px at 180 px), and a `1 - fg_fraction` share from the rest of the box's pixels.
     balance="objects" gives every object's own mask (grown by one pixel) and the region as a whole
-    an equal share of those rays, so a 15-pixel end-effector is supervised as often as a door.
+    an equal share of those rays, so a 15-pixel end-effector is supervised as often as a door;
+    "edges" adds a share on the target's colour edges (silhouettes, a handle's border); "colours"
+    draws half of each object's share by inverse colour frequency (a handle in its own colour as
+    often as the door around it).
     `mask_weight` > 0 adds a silhouette term: each object's visible opacity (its share of the
     composed weights) against its mask, which tells each latent directly where its object is.
     """
@@ -151,11 +188,13 @@ class NerfDecoder(nn.Module):
             colour, _, alpha = shade(t, deltas)
         return colour, alpha
 
-    def sample_pixels(self, masks: Tensor, cameras: Tensor) -> Tensor:
-        """Training pixels: `fg_fraction` of the rays from the loss region (per object when
-        balance="objects"), the rest from other pixels whose ray crosses the workspace box.
+    def sample_pixels(self, masks: Tensor, cameras: Tensor, images: Tensor | None = None) -> Tensor:
+        """Training pixels: `fg_fraction` of the rays from the loss region (per object unless
+        balance="pixels"), the rest from other pixels whose ray crosses the workspace box.
 
-        masks: [B, m, H, W] object masks; cameras: [B, 3, 4] -> pixel indices [B, rays].
+        masks: [B, m, H, W] object masks; cameras: [B, 3, 4]; images [B, H, W, 3], which the
+        "edges" and "colours" balances read (without them they draw as "objects")
+        -> pixel indices [B, rays].
         """
         h, w = self.res
         pix = nerf.pixel_centres(h, w, masks.device)
@@ -165,10 +204,14 @@ class NerfDecoder(nn.Module):
         grown = F.max_pool2d(masks.float(), k, 1, self.dilate).flatten(2) * hit[:, None]
         fg = grown.amax(1)
         fg_density = fg / fg.sum(1, keepdim=True).clamp_min(1)
-        if self.balance == "objects":  # each object's own mask, and the region, one share each
+        if self.balance != "pixels":  # each object's own mask, and the region, one share each
             own = F.max_pool2d(masks.float(), 3, 1, 1).flatten(2) * hit[:, None]
             own = own / own.sum(2, keepdim=True).clamp_min(1)
+            if self.balance == "colours" and images is not None:
+                own = 0.5 * own + 0.5 * colour_balanced(images, masks, hit)
             shares = torch.cat([own, fg_density[:, None]], 1)
+            if self.balance == "edges" and images is not None:
+                shares = torch.cat([shares, edge_density(images, masks, hit)[:, None]], 1)
             present = (shares.sum(2) > 0).float().sum(1, keepdim=True).clamp_min(1)
             fg_density = shares.sum(1) / present
         bg = (1.0 - fg) * hit
@@ -189,7 +232,7 @@ class NerfDecoder(nn.Module):
         cams = batch.cameras[ar, view]
         target = batch.target[ar, view].reshape(b, h * w, 3)
         masks = batch.masks[ar, view]  # [B, m, H, W]
-        idx = self.sample_pixels(masks, cams)
+        idx = self.sample_pixels(masks, cams, batch.images[ar, view])
         pix = nerf.pixel_centres(h, w, z.device)[idx]  # [B, R, 2]
         origins, dirs = nerf.camera_rays(cams, pix)
         colour, alpha = self.render_rays(z, origins, dirs, perturb=True)
