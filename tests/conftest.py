@@ -50,6 +50,7 @@ def chain(tmp_path_factory: pytest.TempPathFactory) -> dict[str, str]:
     pre = cli(
         store, "pretrain", "--encoder", "image", "--decoder", "comp-nerf", "--data", data[:8],
         "--epochs", "1", "--rays", "16", "--samples", "8", "--device", "cpu",
+        "--report-geometry", "1",
     )
     frozen = cli(store, "freeze", "--from", pre[:8], "--checkpoint", "last")
     rendered = cli(store, "render", pre[:8], "--sample", "0", "--no-orbit")

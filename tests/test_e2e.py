@@ -41,6 +41,9 @@ def test_every_stage_through_the_cli(chain: dict[str, str]) -> None:
         assert m["files"] or "no surface" in m["note"], name
         for f in m["files"]:
             assert len(trimesh.load(meshed.path / "meshes" / f, force="mesh").faces) == m["faces"]
+    report = json.loads((s.find("pretrain", chain["pretrain"]).path / "report.json").read_text())
+    for row in report:  # every report meshes its geometry sample against the truth
+        assert 0 <= row["iou_box"] <= 1 and 0 <= row["iou_pusher"] <= 1 and "empty_box" in row
     geometry = json.loads((meshed.path / "geometry.json").read_text())
     assert len(geometry["samples"]) == 2 and 0 <= geometry["iou_mean"] <= 1
     assert (meshed.path / "mesh.png").is_file()

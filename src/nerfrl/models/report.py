@@ -181,11 +181,16 @@ def probe_targets(
             for j, obj in enumerate(objects) if j < keypoints.shape[1]}  # fmt: skip
 
 
+REPORT_MESH_RES = 32  # the report's marching-cubes grid per axis (render --mesh: 64)
+
+
 class Reporter:
     """The report of one dataset's held-out episodes, prepared once and applied to a model at
     every checkpoint: fixed samples from as many held-out episodes as there are samples, fixed
     pixels (half uniform over the image, half inside the loss region), the training split's
-    mean target, and probe targets (fit on training samples, scored on held-out ones).
+    mean target, and probe targets (fit on training samples, scored on held-out ones); with
+    `geometry` > 0, the simulator's solids of that many of the samples, which each NeRF latent's
+    surface is scored against.
 
     Rendering every pixel of every view would cost minutes on a CPU; 256 pixels per view of 48
     samples estimate both PSNRs to within ~0.1 dB.
@@ -200,6 +205,7 @@ class Reporter:
         pixels: int = 128,
         fit: int = 2000,
         seed: int = 0,
+        geometry: int = 0,
     ) -> None:
         from nerfrl.models import nerf
         from nerfrl.models.data import to_batch
@@ -243,6 +249,24 @@ class Reporter:
         if ds.state is not None and ds.keypoints is not None:
             t = probe_targets(ds.spec.env, ds.state, ds.keypoints, objects)
             self.targets = t
+        self.solids = self._solids(self.pick[:geometry]) if geometry else []
+
+    def _solids(self, idx: np.ndarray) -> list[dict[str, dict]]:
+        """Ground truth of the geometry samples, per object and merged (a global latent's);
+        none for datasets of no known env."""
+        from nerfrl.envs import ENVS, make
+        from nerfrl.envs.geometry import scene_solids
+
+        ds = self.ds
+        if ds.spec.env not in ENVS or ds.shape_params is None or ds.state is None:
+            return []
+        env = make(ds.spec.env, views=ds.spec.views, res=ds.spec.res)
+        try:
+            return [{str(merged): scene_solids(env, ds.shape_params[i], ds.state[i],
+                                               ds.keypoints[i], merged)
+                     for merged in (False, True)} for i in idx]  # fmt: skip
+        finally:
+            env.close()
 
     def _gather(self, images: Tensor) -> Tensor:
         """[B, V, H, W, 3] -> the fixed pixels [B, V, 2P, 3]."""
@@ -265,6 +289,16 @@ class Reporter:
         return {f"error_share_{name}": float(err[self.region_owner == j].sum()) / total
                 for name, j in owners.items()}  # fmt: skip
 
+    def geometry(self, field: torch.nn.Module, z: Tensor) -> dict[str, float]:
+        """Volumetric IoU, Chamfer and centroid error (mm) of each latent's surface against the
+        simulator's geometry (models.mesh.geometry_report) on the first geometry samples."""
+        from nerfrl.models import mesh
+
+        merged = z.shape[1] == 1 < len(self.objects)
+        objects = ["scene"] if merged else self.objects
+        scenes = [s[str(merged)] for s in self.solids]
+        return mesh.geometry_report(field, z, scenes, objects, res=REPORT_MESH_RES)
+
     @torch.no_grad()
     def __call__(
         self, model: torch.nn.Module, device: torch.device | str = "cpu"
@@ -283,6 +317,8 @@ class Reporter:
                 out |= self.baselines
                 out["psnr_region_gain"] = out["psnr_region"] - out["mean_psnr_region"]
                 out |= self.error_shares(pred)
+                if self.solids and hasattr(dec, "query"):
+                    out |= self.geometry(dec, z[: len(self.solids)])
             if self.targets is not None:
                 out |= self.probes(model.encoder, device)
             return out

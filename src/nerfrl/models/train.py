@@ -134,9 +134,12 @@ def plot_quality(path: Path, rows: list[dict[str, float]]) -> None:
     shares = [k for k in rows[0] if k.startswith("error_share_")]
     for k in shares:
         axes[2].plot(minutes, [r[k] for r in rows], "o-", ms=3, label=k[len("error_share_"):])
-    axes[2].set(xlabel="training minutes", ylabel="share of the loss-region error")
+    ious = [k for k in rows[0] if k.startswith("iou_") and k != "iou_mean"]
+    for k in ious:
+        axes[2].plot(minutes, [r[k] for r in rows], "s--", ms=3, label=f"IoU {k[4:]}")
+    axes[2].set(xlabel="training minutes", ylabel="share of the region's error; IoU")
     axes[2].set_ylim(0, 1)
-    if shares:
+    if shares or ious:
         axes[2].legend(fontsize=7)
     fig.tight_layout()
     fig.savefig(path, dpi=120)
@@ -169,7 +172,8 @@ def train(cfg: Any, ds: Dataset, out_dir: Path, progress: bool = True) -> dict[s
     amp = device.type == "cuda" and cfg.amp
     dtype = torch.bfloat16 if amp and torch.cuda.is_bf16_supported() else torch.float16
     scaler = torch.amp.GradScaler("cuda", enabled=amp and dtype == torch.float16)
-    reporter = Reporter(ds, train_idx, val_idx, samples=cfg.val_samples, seed=cfg.seed)
+    reporter = Reporter(ds, train_idx, val_idx, samples=cfg.val_samples, seed=cfg.seed,
+                        geometry=cfg.report_geometry if model.decoder.reconstructs else 0)
     grid_batch = to_batch(ds, reporter.pick[:3], device)
     ckpt_dir, grid_dir = out_dir / "checkpoints", out_dir / "grids"
     ckpt_dir.mkdir(parents=True)

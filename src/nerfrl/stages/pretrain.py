@@ -12,7 +12,7 @@ from pathlib import Path
 from nerfrl.errors import check_fields
 from nerfrl.names import BALANCES, CONDITIONS, LOADERS
 
-VERSION = 4  # 4: each object's share of the region's error (3: the report, epochs=0)
+VERSION = 4  # 4: error shares, --report-geometry (3: the report, best by PSNR, epochs=0)
 INPUTS: dict[str, str] = {"data": "collect"}
 SUMMARY: tuple[str, ...] = ("encoder", "decoder", "epochs", "rays", "samples")
 
@@ -57,6 +57,7 @@ class Config:
     val_fraction: float = 0.1  # episodes held out for validation
     val_samples: int = 48  # held-out samples of the report, one per held-out episode if it can
     report_every: int = 0  # steps between representation reports (0: kept epochs only)
+    report_geometry: int = 0  # held-out samples each report meshes against the true geometry
     amp: bool = True  # bf16/fp16 autocast (CUDA only)
     seed: int = 0  # initialisation, batches, rays and the train/val split
     device: str = "auto"  # auto | cpu | cuda (not part of the artifact id)
@@ -72,7 +73,7 @@ class Config:
                       "val_samples", "checkpoints", "grid"),
             nonnegative=("epochs", "importance", "dilate", "freqs", "embed", "field_cube",
                          "enc_res", "mask_weight", "warmup", "minutes", "curl_view",
-                         "report_every", "seed", "cache_mb"),
+                         "report_every", "report_geometry", "seed", "cache_mb"),
             fraction=("fg_fraction", "val_fraction"),
             choices={"cnn": ("resnet18", "convnet"), "pool": ("mean", "flatten"),
                      "condition": CONDITIONS, "balance": BALANCES,
@@ -93,7 +94,7 @@ PRESETS: dict[str, dict[str, object]] = {
             "width": 128, "depth": 4, "freqs": 4, "condition": "every", "rgb_bias": 0.0,
             "cnn": "convnet", "pool": "flatten", "enc_res": 0, "norm": "group",
             "balance": "objects", "dilate": 10, "mask_weight": 1.0, "fg_fraction": 0.8,
-            "field_cube": 0.0, "grid": 16, "report_every": 300,
+            "field_cube": 0.0, "grid": 16, "report_every": 300, "report_geometry": 4,
             "checkpoints": (1, 2, 4, 6),
             # ~28 (door) and ~20 (push, mug) training minutes on one core for collect's cpu
             # sizes (door, push: 8000; mug: 4000, whose epochs are half as long)
