@@ -31,7 +31,7 @@ BEFORE_V3: dict[str, Any] = {
 
 # The report's numbers shown in progress lines and repeated for the untrained encoder.
 HEADLINE = ("psnr_region", "psnr_full", "psnr_region_gain", "linear_r2_mean", "knn_r2_mean",
-            "mlp_r2_mean")  # fmt: skip
+            "mlp_r2_mean", "iou_mean")  # fmt: skip
 
 
 def resolve_device(device: str) -> torch.device:
