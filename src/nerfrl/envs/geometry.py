@@ -166,11 +166,7 @@ def sample_geometry(env: NerfrlEnv, shape_params: np.ndarray, state: np.ndarray,
     return object_geometry(env)
 
 
-def scene_solids(env: NerfrlEnv, shape_params: np.ndarray, state: np.ndarray,
-                 keypoints: np.ndarray, merged: bool = False) -> dict[str, ObjectGeometry]:
-    """What a sample's latents are scored against: each object's solid, or with `merged` one
-    solid "scene" of every object (a global latent's)."""
-    geo = sample_geometry(env, shape_params, state, keypoints)
-    if not merged:
-        return geo
+
+def merged(geo: dict[str, ObjectGeometry]) -> dict[str, ObjectGeometry]:
+    """One solid "scene" of every object: what a global latent is scored against."""
     return {"scene": ObjectGeometry("scene", tuple(p for g in geo.values() for p in g.parts))}

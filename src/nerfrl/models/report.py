@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Callable
+from typing import Any
 
 import numpy as np
 import torch
@@ -251,20 +252,19 @@ class Reporter:
             self.targets = t
         self.solids = self._solids(self.pick[:geometry]) if geometry else []
 
-    def _solids(self, idx: np.ndarray) -> list[dict[str, dict]]:
-        """Ground truth of the geometry samples, per object and merged (a global latent's);
-        none for datasets of no known env."""
+    def _solids(self, idx: np.ndarray) -> list[dict[str, Any]]:
+        """Ground truth of the geometry samples (object -> solid); none for datasets of no
+        known env."""
         from nerfrl.envs import ENVS, make
-        from nerfrl.envs.geometry import scene_solids
+        from nerfrl.envs.geometry import sample_geometry
 
         ds = self.ds
         if ds.spec.env not in ENVS or ds.shape_params is None or ds.state is None:
             return []
         env = make(ds.spec.env, views=ds.spec.views, res=ds.spec.res)
         try:
-            return [{str(merged): scene_solids(env, ds.shape_params[i], ds.state[i],
-                                               ds.keypoints[i], merged)
-                     for merged in (False, True)} for i in idx]  # fmt: skip
+            return [sample_geometry(env, ds.shape_params[i], ds.state[i], ds.keypoints[i])
+                    for i in idx]  # fmt: skip
         finally:
             env.close()
 
@@ -292,11 +292,13 @@ class Reporter:
     def geometry(self, field: torch.nn.Module, z: Tensor) -> dict[str, float]:
         """Volumetric IoU, Chamfer and centroid error (mm) of each latent's surface against the
         simulator's geometry (models.mesh.geometry_report) on the first geometry samples."""
+        from nerfrl.envs.geometry import merged
         from nerfrl.models import mesh
 
-        merged = z.shape[1] == 1 < len(self.objects)
-        objects = ["scene"] if merged else self.objects
-        scenes = [s[str(merged)] for s in self.solids]
+        if z.shape[1] == 1 < len(self.objects):  # a global latent: one solid of every object
+            scenes, objects = [merged(s) for s in self.solids], ["scene"]
+        else:
+            scenes, objects = self.solids, self.objects
         return mesh.geometry_report(field, z, scenes, objects, res=REPORT_MESH_RES)
 
     @torch.no_grad()

@@ -173,7 +173,7 @@ def train(cfg: Any, ds: Dataset, out_dir: Path, progress: bool = True) -> dict[s
     dtype = torch.bfloat16 if amp and torch.cuda.is_bf16_supported() else torch.float16
     scaler = torch.amp.GradScaler("cuda", enabled=amp and dtype == torch.float16)
     reporter = Reporter(ds, train_idx, val_idx, samples=cfg.val_samples, seed=cfg.seed,
-                        geometry=cfg.report_geometry if model.decoder.reconstructs else 0)
+                        geometry=cfg.report_geometry if hasattr(model.decoder, "query") else 0)
     grid_batch = to_batch(ds, reporter.pick[:3], device)
     ckpt_dir, grid_dir = out_dir / "checkpoints", out_dir / "grids"
     ckpt_dir.mkdir(parents=True)

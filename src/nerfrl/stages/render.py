@@ -148,7 +148,7 @@ def meshes(cfg: Config, decoder, encoder, ds, pre: Path, out_dir: Path) -> dict:
     import torch
 
     import nerfrl.envs
-    from nerfrl.envs.geometry import ObjectGeometry, scene_solids
+    from nerfrl.envs.geometry import ObjectGeometry, merged, sample_geometry
     from nerfrl.models import mesh
     from nerfrl.models.data import split, to_batch
 
@@ -158,8 +158,8 @@ def meshes(cfg: Config, decoder, encoder, ds, pre: Path, out_dir: Path) -> dict:
     objects = list(ds.spec.objects) if encoder.m_lat > 1 else ["scene"]
 
     def truth(i: int) -> dict[str, ObjectGeometry]:
-        return scene_solids(env, ds.shape_params[i], ds.state[i], ds.keypoints[i],
-                            merged=len(objects) == 1)  # fmt: skip
+        geo = sample_geometry(env, ds.shape_params[i], ds.state[i], ds.keypoints[i])
+        return merged(geo) if len(objects) == 1 else geo
 
     @torch.no_grad()
     def latents(idx: np.ndarray) -> torch.Tensor:

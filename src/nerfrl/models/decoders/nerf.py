@@ -38,7 +38,6 @@ class NerfConfig(FieldConfig, Protocol):
     mask_weight: float
 
 
-
 def colour_balanced(images: Tensor, masks: Tensor, hit: Tensor, levels: int = 4) -> Tensor:
     """Per object, a pixel density over its mask that gives every colour present (each channel
     quantised to `levels`) an equal share: a small part in a colour of its own (the door's
