@@ -12,6 +12,8 @@ LOADERS: tuple[str, ...] = ("auto", "memory", "stream")
 """How a dataset is read for training (models.data.load)."""
 CONDITIONS: tuple[str, ...] = ("input", "every", "film")
 """Where a NeRF field's latent enters its MLP (models.decoders.nerf.LatentField)."""
+FIELDS: tuple[str, ...] = ("mlp", "triplane")
+"""What a NeRF decoder's latent-conditioned field is (models.decoders.nerf.FIELD_CLASSES)."""
 BALANCES: tuple[str, ...] = ("pixels", "objects", "edges", "colours")
 """How a NeRF decoder draws its loss-region rays (models.decoders.nerf.NerfDecoder)."""
 

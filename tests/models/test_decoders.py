@@ -7,6 +7,7 @@ from nerfrl.models import nerf
 from nerfrl.models.data import Dataset, to_batch
 from nerfrl.models.decoders import ConvDecoder, NerfDecoder
 from nerfrl.models.decoders.nerf import LatentField, colour_balanced, edge_density
+from nerfrl.models.decoders.triplane import TriplaneField
 from nerfrl.stages.pretrain import Config
 
 
@@ -181,3 +182,47 @@ def test_detail_balances_draw_more_rays_on_a_small_part(balance: str) -> None:
         idx = dec.sample_pixels(masks, cam, images)[0]
         shares[name] = float(part.flatten()[idx].float().mean())
     assert shares[balance] > 1.5 * shares["objects"]
+
+
+def test_triplane_field_shapes_planes_and_what_a_point_reads() -> None:
+    torch.manual_seed(0)
+    field = TriplaneField(8, nerf_config(field="triplane", plane_res=16, plane_channels=4,
+                                         width=16))  # fmt: skip
+    z = torch.randn(2, 3, 8)
+    assert field.planes(z).shape == (6, 3, 4, 16, 16)
+    x = torch.rand(2, 5, 3) * 2 - 1
+    sigma, rgb = field(x, z)
+    assert sigma.shape == (2, 3, 5) and rgb.shape == (2, 3, 5, 3) and (sigma >= 0).all()
+    # a point reads only its three projections: a change to the xy plane far from its (x, y)
+    # leaves it as it was
+    planes = field.planes(z[:1, :1])
+    far = planes.clone()
+    far[:, 0, :, :4, :4] += 10.0  # the xy plane's corner at x, y ~ -1
+    near_pt = torch.tensor([[[0.8, 0.8, 0.0]]])
+    assert torch.allclose(field.read(planes, near_pt), field.read(far, near_pt))
+    corner = torch.tensor([[[-0.95, -0.95, 0.0]]])
+    assert not torch.allclose(field.read(planes, corner), field.read(far, corner))
+
+
+def test_triplane_decoder_fits_a_scene_from_a_free_latent(dataset: Dataset) -> None:
+    torch.manual_seed(0)
+    ws = [list(x) for x in dataset.spec.workspace]
+    cfg = nerf_config(field="triplane", plane_res=16, plane_channels=8, width=32, rays=64,
+                      samples=12, sigma_bias=0.0, rgb_bias=0.0)  # fmt: skip
+    dec = NerfDecoder(8, (16, 16), ws, cfg)
+    z = torch.zeros(1, 2, 8, requires_grad=True)
+
+    class Free(torch.nn.Module):
+        def forward(self, *_: torch.Tensor) -> torch.Tensor:
+            return z
+
+    opt = torch.optim.Adam([z, *dec.parameters()], lr=3e-3)
+    batch = to_batch(dataset, [0])
+    losses = []
+    for _ in range(60):
+        loss, _ = dec.loss(Free(), batch)
+        opt.zero_grad()
+        loss.backward()
+        opt.step()
+        losses.append(float(loss.detach()))
+    assert sum(losses[-10:]) < 0.5 * sum(losses[:10])

@@ -3,11 +3,11 @@
 import pytest
 import torch
 
-from nerfrl.models import build_model
+from nerfrl.models import build_model, nerf
 from nerfrl.models.data import Dataset, to_batch
 from nerfrl.models.encoders import FieldEncoder, ImageEncoder
 from nerfrl.models.encoders.convnet import ConvNet
-from nerfrl.models.encoders.image import normalise_cameras
+from nerfrl.models.encoders.image import normalise_cameras, pixel_rays
 from nerfrl.models.encoders.resnet import Conv, ResNet18, fuse_batchnorm
 from tests.conftest import tiny
 
@@ -87,6 +87,38 @@ def test_image_encoder_latent_depends_only_on_its_own_scene(
     z2 = enc(both.images, both.masks, both.cameras)
     z1 = enc(one.images, one.masks, one.cameras)
     assert torch.allclose(z2[:1], z1, atol=1e-5)
+
+
+def test_pixel_rays_are_plucker_coordinates_of_each_pixels_ray() -> None:
+    eye, target = torch.tensor([0.0, -2.0, 1.0]), torch.tensor([0.0, 0.0, 0.5])
+    cam = nerf.look_at(eye, target, 20.0, (8, 8))
+    rays = pixel_rays(cam[None, None], (8, 8))
+    assert rays.shape == (1, 1, 6, 8, 8)
+    d, moment = rays[0, 0, :3], rays[0, 0, 3:]
+    assert torch.allclose(d.norm(dim=0), torch.ones(8, 8), atol=1e-5)
+    # the moment is the same from any point of the ray: (eye + t d) x d = eye x d
+    assert torch.allclose(moment, torch.linalg.cross(eye[:, None, None] + 0.7 * d, d, dim=0),
+                          atol=1e-5)  # fmt: skip
+    # the ray through the image centre (a pixel corner at 8 x 8) points at the target
+    centre = (d[:, 3:5, 3:5].sum((1, 2)) / 4)
+    toward = (target - eye) / (target - eye).norm()
+    assert float(centre @ toward / centre.norm()) > 0.999
+
+
+@pytest.mark.parametrize("rays", [False, True])
+def test_ray_inputs_tell_the_cnn_where_its_pixels_look(dataset: Dataset, rays: bool) -> None:
+    torch.manual_seed(0)
+    enc = ImageEncoder(2, (16, 16), 8, enc_res=0, cnn="convnet", pool="flatten", norm="group",
+                       ray_inputs=rays)  # fmt: skip
+    assert enc.cnn.net[0].in_channels == (9 if rays else 3)
+    with torch.no_grad():
+        enc.g[0].weight[:, -12:] = 0  # close the camera's path after the CNN
+    b = to_batch(dataset, [0, 1])
+    moved = b.cameras.clone()
+    moved[..., 3] += 0.3
+    z, z_moved = enc(b.images, b.masks, b.cameras), enc(b.images, b.masks, moved)
+    assert z.shape == (2, 2, 8) and torch.isfinite(z).all()
+    assert torch.allclose(z, z_moved) != rays  # only the rays carry the camera into the CNN
 
 
 def test_field_encoder_sees_grid_points_in_every_view(dataset: Dataset) -> None:

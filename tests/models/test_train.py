@@ -71,3 +71,24 @@ def test_split_keeps_episodes_on_one_side() -> None:
     again = split(episode, 0.2, seed=3)
     assert np.array_equal(again[1], val)
     assert not np.array_equal(split(episode, 0.2, seed=4)[1], val)
+
+
+def test_weight_average_follows_the_weights_with_a_ramped_decay() -> None:
+    from nerfrl.models.train import WeightAverage
+
+    net = torch.nn.Linear(2, 1)
+    assert WeightAverage(net, 0.0).model is net  # no average: the model itself
+    avg = WeightAverage(net, 0.9)
+    with torch.no_grad():
+        net.weight.fill_(1.0)
+        avg.model.weight.fill_(0.0)
+    avg.update(net)  # first update: decay 1 - 1 / 1 = 0, a copy
+    assert torch.allclose(avg.model.weight, net.weight)
+    with torch.no_grad():
+        net.weight.fill_(3.0)
+    avg.update(net)  # second: the mean of both
+    assert torch.allclose(avg.model.weight, torch.full((1, 2), 2.0))
+    for _ in range(200):
+        avg.update(net)
+    assert torch.allclose(avg.model.weight, net.weight, atol=1e-6)
+    assert not avg.model.weight.requires_grad and net.weight.requires_grad

@@ -84,18 +84,18 @@ def test_stage_modules_do_not_import_torch_at_import_time() -> None:
             "print('torch' in sys.modules)")  # fmt: skip
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
     assert out.stdout.strip() == "False"
-    assert pretrain.INPUTS == {"data": "collect"} and pretrain.VERSION == 4
+    assert pretrain.INPUTS == {"data": "collect"} and pretrain.VERSION == 5
     assert set(pretrain.PRESETS) == {"tiny", "cpu", "paper"}
     assert all(hasattr(pretrain.Config, k) for k in pretrain.SUMMARY)
 
 
 def test_version_2_artifacts_still_load(data_dir: Path, tmp_path: Path) -> None:
     """A config.json written before the model options of version 3 loads as the model it was."""
-    from nerfrl.models.train import BEFORE_V3, load_checkpoint
+    from nerfrl.models.train import OLDER_DEFAULTS, load_checkpoint
 
     pretrain.run(tiny(encoder="image", epochs=1, norm="batch"), {"data": data_dir}, tmp_path)
     cfg = json.loads((tmp_path / "config.json").read_text())
-    old = {k: v for k, v in cfg.items() if k not in BEFORE_V3 or k == "norm"}
+    old = {k: v for k, v in cfg.items() if k not in OLDER_DEFAULTS or k == "norm"}
     (tmp_path / "config.json").write_text(json.dumps(old))
     model, _, epoch = load_checkpoint(tmp_path, "last")
     assert epoch == 1 and model.decoder.field.lat.out_features == cfg["width"]

@@ -22,10 +22,11 @@ from nerfrl.models import AutoEncoder, ModelConfig, build_model, encoder_kwargs
 from nerfrl.models.data import Batch, Dataset, epoch_batches, prefetch, split, to_batch
 
 # Model fields older pretrain artifacts predate, with the values those artifacts were built with
-# (version 1 had no `norm` and used GroupNorm; version 3 added the rest).
-BEFORE_V3: dict[str, Any] = {
+# (version 1 had no `norm` and used GroupNorm; version 3 added the rest, 5 the field's kind).
+OLDER_DEFAULTS: dict[str, Any] = {
     "norm": "group", "cnn": "resnet18", "pool": "mean", "hidden": 256, "condition": "input",
     "sigma_bias": -3.0, "rgb_bias": -3.0, "balance": "pixels", "mask_weight": 0.0, "embed": 0,
+    "field": "mlp", "plane_res": 32, "plane_channels": 16, "ray_inputs": False,  # version 5
 }  # fmt: skip
 
 
@@ -151,6 +152,33 @@ def lr_at(cfg: Any, step: int) -> float:
     return cfg.lr * min(1.0, (step + 1) / cfg.warmup) if cfg.warmup > 0 else cfg.lr
 
 
+class WeightAverage:
+    """An exponential moving average of a model's weights (Polyak averaging), the copy that
+    reports, grids and checkpoints use: at lr 1e-3 the held-out PSNR of the raw weights moves by
+    up to a dB between steps a few apart. decay <= 0: the model itself. Until 1 / (1 - decay)
+    updates it is the plain mean of the weights so far (decay 1 - 1 / t), so it never leans on
+    the initialisation."""
+
+    def __init__(self, model: torch.nn.Module, decay: float) -> None:
+        import copy
+
+        self.decay, self.updates = decay, 0
+        self.model = copy.deepcopy(model).requires_grad_(False) if decay > 0 else model
+
+    @torch.no_grad()
+    def update(self, model: torch.nn.Module) -> None:
+        """Move the average toward `model`'s weights (buffers are copied: BatchNorm's running
+        statistics are already averages)."""
+        if self.model is model:
+            return
+        self.updates += 1
+        d = min(self.decay, 1 - 1 / self.updates)
+        for avg, p in zip(self.model.parameters(), model.parameters(), strict=True):
+            avg.lerp_(p.detach(), 1 - d)
+        for avg, b in zip(self.model.buffers(), model.buffers(), strict=True):
+            avg.copy_(b)
+
+
 def train(cfg: Any, ds: Dataset, out_dir: Path, progress: bool = True) -> dict[str, Any]:
     """Train the encoder/decoder of `cfg` (a pretrain Config) on `ds`, writing into out_dir:
     checkpoints/epoch_XXXX.pt + index.json, model.json, loss.csv/json/png, grids/epoch_XXXX.png,
@@ -168,6 +196,7 @@ def train(cfg: Any, ds: Dataset, out_dir: Path, progress: bool = True) -> dict[s
     rng = np.random.default_rng(cfg.seed)
     train_idx, val_idx = split(ds.episode, cfg.val_fraction, cfg.seed)
     model = build_model(mcfg, ds.spec).to(device)
+    average = WeightAverage(model, cfg.ema)
     opt = torch.optim.Adam([p for p in model.parameters() if p.requires_grad], lr=cfg.lr)
     amp = device.type == "cuda" and cfg.amp
     dtype = torch.bfloat16 if amp and torch.cuda.is_bf16_supported() else torch.float16
@@ -194,9 +223,9 @@ def train(cfg: Any, ds: Dataset, out_dir: Path, progress: bool = True) -> dict[s
 
     def report(epoch: float) -> dict[str, float]:
         row = {"step": step, "epoch": epoch, "train_minutes": train_s / 60,
-               **reporter(model, device)}  # fmt: skip
+               **reporter(average.model, device)}  # fmt: skip
         if not model.decoder.reconstructs:
-            row |= evaluate(model, to_batch(ds, reporter.pick, device))[0]
+            row |= evaluate(average.model, to_batch(ds, reporter.pick, device))[0]
         rows.append(row)
         (out_dir / "report.json").write_text(json.dumps(rows, indent=1))
         if progress:
@@ -206,9 +235,10 @@ def train(cfg: Any, ds: Dataset, out_dir: Path, progress: bool = True) -> dict[s
 
     def keep(epoch: int, row: dict[str, float]) -> None:
         evals[epoch] = row
-        torch.save({"model": model.state_dict(), "epoch": epoch, "metrics": row},
+        torch.save({"model": average.model.state_dict(), "epoch": epoch, "metrics": row},
                    ckpt_dir / f"epoch_{epoch:04d}.pt")  # fmt: skip
-        save_grid(grid_dir / f"epoch_{epoch:04d}.png", grid_batch, evaluate(model, grid_batch)[1])
+        images = evaluate(average.model, grid_batch)[1]
+        save_grid(grid_dir / f"epoch_{epoch:04d}.png", grid_batch, images)
 
     def out_of_time() -> bool:
         return cfg.minutes > 0 and train_s >= 60 * cfg.minutes
@@ -236,6 +266,7 @@ def train(cfg: Any, ds: Dataset, out_dir: Path, progress: bool = True) -> dict[s
                 scaler.step(opt)
                 scaler.update()
                 model.decoder.after_step(model.encoder)
+                average.update(model)
                 step += 1
                 train_s += time.perf_counter() - t_step
                 log.append((step, epoch, float(loss.detach())))
@@ -305,7 +336,7 @@ def load_checkpoint(pretrain_dir: Path, which: str = "best") -> tuple[AutoEncode
     spec = DataSpec(**{**info["spec"], "objects": tuple(info["spec"]["objects"]),
                        "res": tuple(info["spec"]["res"])})  # fmt: skip
     saved = json.loads((pretrain_dir / "config.json").read_text())
-    cfg = SimpleNamespace(**{**BEFORE_V3, **saved})
+    cfg = SimpleNamespace(**{**OLDER_DEFAULTS, **saved})
     model = build_model(cfg, spec)  # type: ignore[arg-type]
     state = torch.load(pretrain_dir / "checkpoints" / f"epoch_{epoch:04d}.pt", map_location="cpu")
     model.load_state_dict(state["model"])

@@ -10,9 +10,9 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from nerfrl.errors import check_fields
-from nerfrl.names import BALANCES, CONDITIONS, LOADERS
+from nerfrl.names import BALANCES, CONDITIONS, FIELDS, LOADERS
 
-VERSION = 4  # 4: error shares, --report-geometry (3: the report, best by PSNR, epochs=0)
+VERSION = 5  # 5: --field; 4: error shares, --report-geometry; 3: the report, best by PSNR
 INPUTS: dict[str, str] = {"data": "collect"}
 SUMMARY: tuple[str, ...] = ("encoder", "decoder", "epochs", "rays", "samples")
 
@@ -33,8 +33,11 @@ class Config:
     fg_fraction: float = 1.0  # share of rays from the dilated union mask (paper: only those)
     dilate: int = 2  # mask dilation radius in pixels
     latent: int = 64  # k per object (global: 64 * m)
-    width: int = 256  # NeRF MLP width
-    depth: int = 8  # NeRF MLP layers
+    field: str = "mlp"  # NeRF field: mlp (the paper's) | triplane (z -> three feature planes)
+    plane_res: int = 32  # triplane: each plane's side in cells (a power of two)
+    plane_channels: int = 16  # triplane: feature channels per plane
+    width: int = 256  # NeRF MLP width (triplane: its point MLP's)
+    depth: int = 8  # NeRF MLP layers (mlp field)
     freqs: int = 6  # positional-encoding frequencies (0: x itself, the authors' field)
     embed: int = 0  # NeRF: x -> Linear(embed) + ReLU before it meets z (0: none; authors: 64)
     grid: int = 40  # field encoder grid points per axis
@@ -44,6 +47,7 @@ class Config:
     cnn: str = "resnet18"  # image encoder backbone: resnet18 | convnet
     pool: str = "mean"  # image encoder CNN map -> feature: mean (global pooling) | flatten
     hidden: int = 256  # image encoder per-view feature width (the authors': 128)
+    ray_inputs: bool = False  # image encoder: each masked pixel also gets its world ray (6 ch.)
     condition: str = "input"  # z in the NeRF MLP: input (first layer) | every (layer) | film
     sigma_bias: float = -3.0  # NeRF density output bias at initialisation
     rgb_bias: float = -3.0  # NeRF colour output bias at initialisation (sigmoid: 0.05)
@@ -51,6 +55,7 @@ class Config:
     # (objects + the target's edges) | colours (objects, half by inverse colour frequency)
     mask_weight: float = 0.0  # weight of the per-object silhouette loss (paper: none)
     warmup: int = 0  # steps of linear learning-rate warm-up
+    ema: float = 0.0  # decay of the weight average that reports and checkpoints use (0: none)
     minutes: float = 0.0  # stop after this much training time (0: none; machine-dependent)
     curl_view: int = 0  # the single view CURL encodes
     checkpoints: tuple[int, ...] = (10, 30, 100)  # kept epochs (those <= epochs) and the last
@@ -70,13 +75,14 @@ class Config:
         check_fields(
             self,
             positive=("batch", "lr", "rays", "samples", "latent", "width", "depth", "hidden",
-                      "val_samples", "checkpoints", "grid"),
+                      "val_samples", "checkpoints", "grid", "plane_channels"),
             nonnegative=("epochs", "importance", "dilate", "freqs", "embed", "field_cube",
                          "enc_res", "mask_weight", "warmup", "minutes", "curl_view",
                          "report_every", "report_geometry", "seed", "cache_mb"),
-            fraction=("fg_fraction", "val_fraction"),
+            fraction=("fg_fraction", "val_fraction", "ema"),
             choices={"cnn": ("resnet18", "convnet"), "pool": ("mean", "flatten"),
-                     "condition": CONDITIONS, "balance": BALANCES,
+                     "condition": CONDITIONS, "balance": BALANCES, "field": FIELDS,
+                     "plane_res": (8, 16, 32, 64, 128),
                      "loader": LOADERS},
         )  # fmt: skip
         validate(self.encoder, self.decoder, self.norm)
@@ -85,14 +91,15 @@ class Config:
 # tiny: a smoke test in minutes. cpu: what learns fastest on a 2-core CPU, measured (README,
 # "Making NeRF supervision learn"): a strided CNN on the full-resolution masked views with its
 # map flattened, GroupNorm, z in every layer of a small field, each object's rays balanced, a
-# silhouette term, lr 1e-3 with warm-up. paper: the authors' architecture and loss region.
+# silhouette term, lr 1e-3 with warm-up, reports and checkpoints on the weights' average.
+# paper: the authors' architecture and loss region.
 PRESETS: dict[str, dict[str, object]] = {
     "tiny": {"epochs": 3, "rays": 64, "samples": 16, "width": 64, "depth": 3, "grid": 8,
              "field_cube": 0.0, "fg_fraction": 0.8, "lr": 1e-3, "val_samples": 8,
              "checkpoints": (1, 2)},
-    "cpu": {"epochs": 6, "batch": 12, "lr": 1e-3, "warmup": 200, "rays": 64, "samples": 32,
-            "width": 128, "depth": 4, "freqs": 4, "condition": "every", "rgb_bias": 0.0,
-            "cnn": "convnet", "pool": "flatten", "enc_res": 0, "norm": "group",
+    "cpu": {"epochs": 6, "batch": 12, "lr": 1e-3, "warmup": 200, "ema": 0.99, "rays": 64,
+            "samples": 32, "width": 128, "depth": 4, "freqs": 4, "condition": "every",
+            "rgb_bias": 0.0, "cnn": "convnet", "pool": "flatten", "enc_res": 0, "norm": "group",
             "balance": "objects", "dilate": 10, "mask_weight": 1.0, "fg_fraction": 0.8,
             "field_cube": 0.0, "grid": 16, "report_every": 300, "report_geometry": 4,
             "checkpoints": (1, 2, 4, 6),

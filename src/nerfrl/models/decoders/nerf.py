@@ -10,12 +10,16 @@ from torch.nn import functional as F
 
 from nerfrl.models import nerf
 from nerfrl.models.data import Batch
+from nerfrl.models.decoders.triplane import TriplaneField
 from nerfrl.names import BALANCES, CONDITIONS
 
 
 class FieldConfig(Protocol):
     """The pretrain Config fields that shape the field (their defaults and docs live there)."""
 
+    field: str
+    plane_res: int
+    plane_channels: int
     width: int
     depth: int
     freqs: int
@@ -121,6 +125,10 @@ class LatentField(nn.Module):
         return 2 * macs * points
 
 
+FIELD_CLASSES: dict[str, type[nn.Module]] = {"mlp": LatentField, "triplane": TriplaneField}
+"""names.FIELDS -> the field class, built as cls(latent, cfg)."""
+
+
 class NerfDecoder(nn.Module):
     """D(z_1:m, K): rays from K clipped to the workspace box, stratified (+ hierarchical) samples,
     one field call for all objects, 3D composition, volume rendering. Background is black, as in
@@ -154,7 +162,7 @@ class NerfDecoder(nn.Module):
         self.register_buffer("hi", ws[1])
         extent = float((ws[1] - ws[0]).max())
         self.sigma_scale = 10.0 / extent  # softplus(0) ~ opacity 1 - e^-7 across the box
-        self.field = LatentField(latent, cfg)
+        self.field = FIELD_CLASSES[cfg.field](latent, cfg)
 
     def query(self, points: Tensor, z: Tensor) -> tuple[Tensor, Tensor]:
         """points [B, R, S, 3] world; z [B, m, k] -> sigma [B, m, R, S], rgb [B, m, R, S, 3]."""

@@ -22,10 +22,10 @@ class ConvNet(nn.Module):
 
     channels = (32, 64, 128, 128)
 
-    def __init__(self, norm: str = "none") -> None:
+    def __init__(self, norm: str = "none", in_channels: int = 3) -> None:
         super().__init__()
         layers: list[nn.Module] = []
-        c_in = 3
+        c_in = in_channels
         for c in self.channels:
             layers.append(nn.Conv2d(c_in, c, 4, 2, 1, bias=norm == "none"))
             if norm != "none":

@@ -6,6 +6,7 @@ import torch
 from torch import Tensor, nn
 from torch.nn import functional as F
 
+from nerfrl.models import nerf
 from nerfrl.models.encoders.convnet import ConvNet
 from nerfrl.models.encoders.resnet import ResNet18
 
@@ -38,6 +39,19 @@ def select_masks(masks: Tensor, compositional: bool, use_masks: bool) -> Tensor:
     return masks if compositional else masks.amax(2, keepdim=True)
 
 
+def pixel_rays(cameras: Tensor, res: tuple[int, int]) -> Tensor:
+    """Every pixel's world ray in Plücker coordinates (direction d, moment o x d): a pixel's place
+    in the scene, not only in its image, for the CNN to read beside its colour.
+
+    cameras: [B, V, 3, 4] -> [B, V, 6, H, W]."""
+    h, w = res
+    b, v = cameras.shape[:2]
+    pix = nerf.pixel_centres(h, w, cameras.device).expand(b * v, -1, 2)
+    origins, dirs = nerf.camera_rays(cameras.reshape(b * v, 3, 4).float(), pix)
+    rays = torch.cat([dirs, torch.linalg.cross(origins, dirs)], -1)  # [B V, HW, 6]
+    return rays.reshape(b, v, h, w, 6).permute(0, 1, 4, 2, 3)
+
+
 def mlp(sizes: list[int]) -> nn.Sequential:
     """Linear layers with ReLU between them (none after the last)."""
     layers: list[nn.Module] = []
@@ -56,6 +70,8 @@ class ImageEncoder(nn.Module):
     preset's). pool="mean" averages the CNN's last map over space; "flatten" (the authors') keeps
     it, so where an object sits in the image survives into the feature. BatchNorm by default for
     the ResNet: with GroupNorm the NeRF loss drove its last stages to a constant across scenes.
+    ray_inputs: every masked pixel also carries its world ray (`pixel_rays`), six more input
+    channels, zero outside the mask like its colour.
     """
 
     def __init__(
@@ -71,6 +87,7 @@ class ImageEncoder(nn.Module):
         norm: str = "batch",
         cnn: str = "resnet18",
         pool: str = "mean",
+        ray_inputs: bool = False,
     ) -> None:
         super().__init__()
         if cnn not in BACKBONES:
@@ -84,11 +101,12 @@ class ImageEncoder(nn.Module):
         self.views = None if views is None else tuple(int(v) for v in views)
         self.m_lat = objects if compositional else 1
         self.k = latent if compositional else latent * objects
-        self.pool = pool
+        self.pool, self.ray_inputs = pool, ray_inputs
+        c_in = 9 if ray_inputs else 3
         if cnn == "resnet18":
-            self.cnn: nn.Module = ResNet18(norm=norm, pool="none")
+            self.cnn: nn.Module = ResNet18(norm=norm, pool="none", in_channels=c_in)
         else:
-            self.cnn = ConvNet(norm=norm)
+            self.cnn = ConvNet(norm=norm, in_channels=c_in)
         c, mh, mw = BACKBONES[cnn].map_size(*self.size)
         feat = c if pool == "mean" else c * mh * mw
         self.g = mlp([feat + 12, hidden, hidden])
@@ -103,9 +121,13 @@ class ImageEncoder(nn.Module):
         m = select_masks(masks, self.compositional, self.use_masks)
         b, v, mm, h, w = m.shape
         x = (images[:, :, None] * m[..., None]).reshape(b * v * mm, h, w, 3).permute(0, 3, 1, 2)
+        x = x - 0.5
+        if self.ray_inputs:
+            rays = pixel_rays(cameras, self.res)[:, :, None] * m[:, :, :, None]
+            x = torch.cat([x, rays.reshape(b * v * mm, 6, h, w)], 1)
         if (h, w) != self.size:
             x = F.interpolate(x, size=self.size, mode="area")
-        fmap = self.cnn((x - 0.5).contiguous())
+        fmap = self.cnn(x.contiguous())
         feats = fmap.mean((2, 3)) if self.pool == "mean" else fmap.flatten(1)
         feats = feats.reshape(b, v, mm, -1)
         cams = normalise_cameras(cameras, self.res)[:, :, None].expand(b, v, mm, 12)

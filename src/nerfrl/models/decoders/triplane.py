@@ -1,0 +1,85 @@
+"""A latent-conditioned tri-plane field (as in EG3D, Chan et al. 2022): a small 2D conv decoder
+turns each object's z into three axis-aligned feature planes once; a point's features are the
+planes sampled at its projections, and a tiny MLP maps them to (sigma, rgb).
+
+Why: the MLP field spends a width x width matmul per layer on every sample of every ray and has
+to learn where things are from a global vector; here the per-point cost is a few bilinear taps
+and a 2-layer MLP, and a plane cell holds what is at that place, so an object moving (the
+end-effector, the door sliding) moves features instead of re-fitting the whole network.
+"""
+
+from __future__ import annotations
+
+from typing import Protocol
+
+import torch
+from torch import Tensor, nn
+from torch.nn import functional as F
+
+
+class TriplaneConfig(Protocol):
+    """The pretrain Config fields that shape this field (their docs live there)."""
+
+    plane_res: int
+    plane_channels: int
+    width: int
+    sigma_bias: float
+    rgb_bias: float
+
+
+# The plane pairs, as indices into normalised (x, y, z): xy, xz, yz.
+PAIRS = ((0, 1), (0, 2), (1, 2))
+
+
+class TriplaneField(nn.Module):
+    """(sigma, rgb) = MLP(sum over planes of P_p(z)[proj_p(x)]). z -> Linear to a 4x4 map of 128
+    channels, then (upsample x2, conv 3x3, ReLU) until `plane_res`, then a 1x1 conv to three
+    planes of `plane_channels`. The MLP is plane_channels -> width -> width -> 4."""
+
+    def __init__(self, latent: int, cfg: TriplaneConfig) -> None:
+        super().__init__()
+        res, c = cfg.plane_res, cfg.plane_channels  # res: a power of two >= 4
+        self.c, self.width = c, cfg.width
+        self.start = nn.Linear(latent, 128 * 16)
+        ups, ch, size = [], 128, 4
+        while size < res:
+            nxt = max(c * 2, ch // 2)
+            ups += [nn.Upsample(scale_factor=2, mode="bilinear"), nn.Conv2d(ch, nxt, 3, padding=1),
+                    nn.ReLU()]  # fmt: skip
+            ch, size = nxt, size * 2
+        self.up = nn.Sequential(*ups, nn.Conv2d(ch, 3 * c, 1))
+        w = cfg.width
+        self.mlp = nn.Sequential(nn.Linear(c, w), nn.ReLU(), nn.Linear(w, w), nn.ReLU(),
+                                 nn.Linear(w, 4))  # fmt: skip
+        s, b = cfg.sigma_bias, cfg.rgb_bias
+        with torch.no_grad():
+            self.mlp[-1].bias.copy_(torch.tensor([s, b, b, b]))
+
+    def planes(self, z: Tensor) -> Tensor:
+        """z [B, m, k] -> planes [B * m, 3, C, R, R]."""
+        h = torch.relu(self.start(z.flatten(0, 1))).reshape(-1, 128, 4, 4)
+        out = self.up(h)
+        return out.reshape(out.shape[0], 3, self.c, *out.shape[-2:])
+
+    def read(self, planes: Tensor, x: Tensor) -> Tensor:
+        """Raw outputs at points: planes [N, 3, C, R, R]; x [N, P, 3] in [-1, 1] -> [N, P, 4]."""
+        feats = 0
+        for i, (u, v) in enumerate(PAIRS):
+            grid = x[:, None, :, [u, v]]  # [N, 1, P, 2]: grid_sample's (x, y) = (col, row)
+            feats = feats + F.grid_sample(planes[:, i], grid, mode="bilinear",
+                                          padding_mode="border", align_corners=False)
+        return self.mlp(feats[:, :, 0].transpose(1, 2))
+
+    def forward(self, x: Tensor, z: Tensor) -> tuple[Tensor, Tensor]:
+        """x: [B, P, 3] normalised to [-1, 1]; z: [B, m, k] -> sigma [B, m, P], rgb [B, m, P, 3]."""
+        b, p, _ = x.shape
+        m = z.shape[1]
+        xs = x[:, None].expand(b, m, p, 3).flatten(0, 1)
+        out = self.read(self.planes(z), xs).reshape(b, m, p, 4)
+        return F.softplus(out[..., 0]), torch.sigmoid(out[..., 1:])
+
+    def flops(self, points: int) -> int:
+        """Multiply-add FLOPs of the point MLP over `points` rows (2 per MAC; the per-object
+        plane decoder is not counted)."""
+        macs = sum(m.in_features * m.out_features for m in self.mlp if isinstance(m, nn.Linear))
+        return 2 * macs * points
