@@ -105,6 +105,8 @@ PRESETS: dict[str, dict[str, object]] = {
             "checkpoints": (1, 2, 4, 6),
             # ~28 (door) and ~20 (push, mug) training minutes on one core for collect's cpu
             # sizes (door, push: 8000; mug: 4000, whose epochs are half as long)
+            # door: the tri-plane field, +0.4 dB over the MLP field at 28 minutes (README)
+            "door": {"field": "triplane", "width": 64},
             "push": {"epochs": 4, "checkpoints": (1, 2, 4)},
             "mug": {"epochs": 8, "checkpoints": (2, 4, 8)}},
     # the defaults are the paper's; this adds what only the authors' code says
