@@ -39,7 +39,7 @@ class TriplaneField(nn.Module):
     def __init__(self, latent: int, cfg: TriplaneConfig) -> None:
         super().__init__()
         res, c = cfg.plane_res, cfg.plane_channels  # res: a power of two >= 4
-        self.c, self.width = c, cfg.width
+        self.c = c
         self.start = nn.Linear(latent, 128 * 16)
         ups, ch, size = [], 128, 4
         while size < res:
@@ -63,7 +63,7 @@ class TriplaneField(nn.Module):
 
     def read(self, planes: Tensor, x: Tensor) -> Tensor:
         """Raw outputs at points: planes [N, 3, C, R, R]; x [N, P, 3] in [-1, 1] -> [N, P, 4]."""
-        feats = 0
+        feats = torch.zeros(())
         for i, (u, v) in enumerate(PAIRS):
             grid = x[:, None, :, [u, v]]  # [N, 1, P, 2]: grid_sample's (x, y) = (col, row)
             feats = feats + F.grid_sample(planes[:, i], grid, mode="bilinear",
@@ -77,9 +77,3 @@ class TriplaneField(nn.Module):
         xs = x[:, None].expand(b, m, p, 3).flatten(0, 1)
         out = self.read(self.planes(z), xs).reshape(b, m, p, 4)
         return F.softplus(out[..., 0]), torch.sigmoid(out[..., 1:])
-
-    def flops(self, points: int) -> int:
-        """Multiply-add FLOPs of the point MLP over `points` rows (2 per MAC; the per-object
-        plane decoder is not counted)."""
-        macs = sum(m.in_features * m.out_features for m in self.mlp if isinstance(m, nn.Linear))
-        return 2 * macs * points
