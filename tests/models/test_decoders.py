@@ -6,7 +6,7 @@ import torch
 from nerfrl.models import nerf
 from nerfrl.models.data import Dataset, to_batch
 from nerfrl.models.decoders import ConvDecoder, NerfDecoder
-from nerfrl.models.decoders.nerf import LatentField, colour_balanced, edge_density
+from nerfrl.models.decoders.nerf import FIELD_CLASSES, LatentField, colour_balanced, edge_density
 from nerfrl.models.decoders.triplane import TriplaneField
 from nerfrl.stages.pretrain import Config
 
@@ -182,6 +182,12 @@ def test_detail_balances_draw_more_rays_on_a_small_part(balance: str) -> None:
         idx = dec.sample_pixels(masks, cam, images)[0]
         shares[name] = float(part.flatten()[idx].float().mean())
     assert shares[balance] > 1.5 * shares["objects"]
+
+
+def test_every_field_name_has_its_class() -> None:
+    from nerfrl.names import FIELDS
+
+    assert tuple(FIELD_CLASSES) == FIELDS
 
 
 def test_triplane_field_shapes_planes_and_what_a_point_reads() -> None:

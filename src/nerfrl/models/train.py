@@ -19,6 +19,7 @@ from torch import Tensor
 
 from nerfrl.errors import ConfigError, check_device
 from nerfrl.models import AutoEncoder, ModelConfig, build_model, encoder_kwargs
+from nerfrl.models.averaging import move_toward
 from nerfrl.models.data import Batch, Dataset, epoch_batches, prefetch, split, to_batch
 
 # Model fields older pretrain artifacts predate, with the values those artifacts were built with
@@ -165,18 +166,12 @@ class WeightAverage:
         self.decay, self.updates = decay, 0
         self.model = copy.deepcopy(model).requires_grad_(False) if decay > 0 else model
 
-    @torch.no_grad()
     def update(self, model: torch.nn.Module) -> None:
-        """Move the average toward `model`'s weights (buffers are copied: BatchNorm's running
-        statistics are already averages)."""
+        """Move the average toward `model`'s weights (buffers are copied)."""
         if self.model is model:
             return
         self.updates += 1
-        d = min(self.decay, 1 - 1 / self.updates)
-        for avg, p in zip(self.model.parameters(), model.parameters(), strict=True):
-            avg.lerp_(p.detach(), 1 - d)
-        for avg, b in zip(self.model.buffers(), model.buffers(), strict=True):
-            avg.copy_(b)
+        move_toward(self.model, model, 1 - min(self.decay, 1 - 1 / self.updates))
 
 
 def train(cfg: Any, ds: Dataset, out_dir: Path, progress: bool = True) -> dict[str, Any]:

@@ -8,6 +8,7 @@ import torch
 from torch import Tensor, nn
 from torch.nn import functional as F
 
+from nerfrl.models.averaging import move_toward
 from nerfrl.models.data import Batch
 
 
@@ -82,10 +83,6 @@ class ContrastiveDecoder(nn.Module):
         acc = (logits.argmax(1) == labels).float().mean()
         return loss, {"infonce": float(loss.detach()), "accuracy": float(acc)}
 
-    @torch.no_grad()
     def after_step(self, encoder: nn.Module) -> None:
         """Momentum update of the key encoder (CURL: encoder_tau = 0.05); buffers are copied."""
-        for pk, pq in zip(self.key_encoder.parameters(), encoder.parameters(), strict=True):
-            pk.lerp_(pq.detach(), self.tau)
-        for bk, bq in zip(self.key_encoder.buffers(), encoder.buffers(), strict=True):
-            bk.copy_(bq)
+        move_toward(self.key_encoder, encoder, self.tau)
