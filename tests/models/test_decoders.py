@@ -7,6 +7,7 @@ from nerfrl.models import nerf
 from nerfrl.models.data import Dataset, to_batch
 from nerfrl.models.decoders import ConvDecoder, NerfDecoder
 from nerfrl.models.decoders.nerf import FIELD_CLASSES, LatentField, colour_balanced, edge_density
+from nerfrl.models.decoders.posed import PosedField, rotation_6d
 from nerfrl.models.decoders.triplane import TriplaneField
 from nerfrl.stages.pretrain import Config
 
@@ -232,3 +233,47 @@ def test_triplane_decoder_fits_a_scene_from_a_free_latent(dataset: Dataset) -> N
         opt.step()
         losses.append(float(loss.detach()))
     assert sum(losses[-10:]) < 0.5 * sum(losses[:10])
+
+
+def test_rotation_6d_is_a_rotation_and_the_identity_at_its_initial_value() -> None:
+    torch.manual_seed(0)
+    rot = rotation_6d(torch.randn(5, 6))
+    eye = torch.eye(3).expand(5, 3, 3)
+    assert torch.allclose(rot.transpose(1, 2) @ rot, eye, atol=1e-5)
+    assert torch.allclose(torch.linalg.det(rot), torch.ones(5), atol=1e-5)
+    assert torch.allclose(rotation_6d(torch.tensor([1.0, 0, 0, 0, 1, 0])), torch.eye(3))
+
+
+@pytest.mark.parametrize("field", ["mlp", "triplane"])
+def test_posed_field_reads_points_in_the_frame_its_latent_names(field: str) -> None:
+    torch.manual_seed(0)
+    cfg = nerf_config(field=field, plane_res=8, plane_channels=4, width=16, depth=2)
+    inner = FIELD_CLASSES[field](8, cfg)
+    aspect = torch.tensor([1.0, 0.5, 0.5])
+    posed = PosedField(inner, 8, aspect)
+    z = torch.randn(1, 2, 8)
+    x = torch.rand(1, 7, 3) * 2 - 1
+    with torch.no_grad():  # a pose that ignores z: object 0 shifted by t, rotated 90 deg about z
+        posed.head.weight.zero_()
+        posed.head.bias.copy_(torch.tensor([0.2, -0.1, 0.05, 0, 1, 0, -1, 0, 0]))
+    sigma, rgb = posed(x, z)
+    rot = torch.tensor([[0.0, -1, 0], [1, 0, 0], [0, 0, 1]])
+    local = (x * aspect - torch.tensor([0.2, -0.1, 0.05])) @ rot  # R^T (x - t), row vectors
+    want_sigma, want_rgb = inner(local[:, None].expand(1, 2, 7, 3), z)
+    assert sigma.shape == (1, 2, 7) and rgb.shape == (1, 2, 7, 3)
+    assert torch.allclose(sigma, want_sigma, atol=1e-5) and torch.allclose(rgb, want_rgb, atol=1e-5)
+
+
+def test_posed_decoder_trains_its_pose_head(dataset: Dataset) -> None:
+    torch.manual_seed(0)
+    dec = decoder(dataset, pose=True, sigma_bias=0.0, rgb_bias=0.0)
+    assert isinstance(dec.field, PosedField)
+    z = torch.randn(1, 2, 8)
+
+    class Fixed(torch.nn.Module):
+        def forward(self, *_: torch.Tensor) -> torch.Tensor:
+            return z
+
+    loss, _ = dec.loss(Fixed(), to_batch(dataset, [0]))
+    loss.backward()
+    assert dec.field.head.weight.grad is not None and dec.field.head.weight.grad.abs().sum() > 0

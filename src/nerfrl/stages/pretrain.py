@@ -12,7 +12,7 @@ from pathlib import Path
 from nerfrl.errors import check_fields
 from nerfrl.names import BALANCES, CONDITIONS, FIELDS, LOADERS
 
-VERSION = 5  # 5: --field; 4: error shares, --report-geometry; 3: the report, best by PSNR
+VERSION = 6  # 6: --pose; 5: --field; 4: error shares, --report-geometry; 3: the report
 INPUTS: dict[str, str] = {"data": "collect"}
 SUMMARY: tuple[str, ...] = ("encoder", "decoder", "epochs", "rays", "samples")
 
@@ -36,6 +36,7 @@ class Config:
     field: str = "mlp"  # NeRF field: mlp (the paper's) | triplane (z -> three feature planes)
     plane_res: int = 32  # triplane: each plane's side in cells (a power of two)
     plane_channels: int = 16  # triplane: feature channels per plane
+    pose: bool = False  # each object's latent places its field: points read in a rigid frame of z
     width: int = 256  # NeRF MLP width (triplane: its point MLP's)
     depth: int = 8  # NeRF MLP layers (mlp field)
     freqs: int = 6  # positional-encoding frequencies (0: x itself, the authors' field)

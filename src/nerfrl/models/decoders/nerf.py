@@ -10,6 +10,7 @@ from torch.nn import functional as F
 
 from nerfrl.models import nerf
 from nerfrl.models.data import Batch
+from nerfrl.models.decoders.posed import PosedField
 from nerfrl.models.decoders.triplane import TriplaneField
 from nerfrl.names import BALANCES, CONDITIONS
 
@@ -27,6 +28,7 @@ class FieldConfig(Protocol):
     sigma_bias: float
     rgb_bias: float
     embed: int
+    pose: bool
 
 
 class NerfConfig(FieldConfig, Protocol):
@@ -104,10 +106,12 @@ class LatentField(nn.Module):
             self.out.bias.copy_(torch.tensor([s, c, c, c]))
 
     def forward(self, x: Tensor, z: Tensor) -> tuple[Tensor, Tensor]:
-        """x: [B, P, 3] normalised to [-1, 1]; z: [B, m, k] -> sigma [B, m, P], rgb [B, m, P, 3]."""
+        """x: [B, P, 3] normalised to [-1, 1], or [B, m, P, 3] per object (a posed field's);
+        z: [B, m, k] -> sigma [B, m, P], rgb [B, m, P, 3]."""
         zs = self.lat(z)[:, :, None].split(self.width, -1)
         shifts, scales = (zs[0::2], zs[1::2]) if self.film else (zs, None)
-        h = self.inp(self.embed(nerf.positional_encoding(x, self.freqs)))[:, None]
+        h = self.inp(self.embed(nerf.positional_encoding(x, self.freqs)))
+        h = h[:, None] if x.dim() == 3 else h
         h = h * (1 + scales[0]) + shifts[0] if scales else h + shifts[0]
         for i, layer in enumerate(self.hidden):
             h = layer(torch.relu(h))
@@ -163,6 +167,9 @@ class NerfDecoder(nn.Module):
         extent = float((ws[1] - ws[0]).max())
         self.sigma_scale = 10.0 / extent  # softplus(0) ~ opacity 1 - e^-7 across the box
         self.field = FIELD_CLASSES[cfg.field](latent, cfg)
+        if cfg.pose:
+            half = 0.5 * (ws[1] - ws[0])
+            self.field = PosedField(self.field, latent, half / half.max())
 
     def query(self, points: Tensor, z: Tensor) -> tuple[Tensor, Tensor]:
         """points [B, R, S, 3] world; z [B, m, k] -> sigma [B, m, R, S], rgb [B, m, R, S, 3]."""

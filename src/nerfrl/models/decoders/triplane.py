@@ -71,9 +71,9 @@ class TriplaneField(nn.Module):
         return self.mlp(feats[:, :, 0].transpose(1, 2))
 
     def forward(self, x: Tensor, z: Tensor) -> tuple[Tensor, Tensor]:
-        """x: [B, P, 3] normalised to [-1, 1]; z: [B, m, k] -> sigma [B, m, P], rgb [B, m, P, 3]."""
-        b, p, _ = x.shape
-        m = z.shape[1]
-        xs = x[:, None].expand(b, m, p, 3).flatten(0, 1)
+        """x: [B, P, 3] normalised to [-1, 1], or [B, m, P, 3] per object (a posed field's);
+        z: [B, m, k] -> sigma [B, m, P], rgb [B, m, P, 3]."""
+        b, m, p = z.shape[0], z.shape[1], x.shape[-2]
+        xs = (x[:, None] if x.dim() == 3 else x).expand(b, m, p, 3).flatten(0, 1)
         out = self.read(self.planes(z), xs).reshape(b, m, p, 4)
         return F.softplus(out[..., 0]), torch.sigmoid(out[..., 1:])
