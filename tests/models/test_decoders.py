@@ -17,6 +17,17 @@ def nerf_config(**kw: object) -> Config:
     return Config(**kw)  # type: ignore[arg-type]
 
 
+class GivenLatent(torch.nn.Module):
+    """An encoder that returns the latent it was given (a free or fixed z in its place)."""
+
+    def __init__(self, z: torch.Tensor) -> None:
+        super().__init__()
+        self.z = z
+
+    def forward(self, *_: torch.Tensor) -> torch.Tensor:
+        return self.z
+
+
 def decoder(dataset: Dataset, **kw: object) -> NerfDecoder:
     ws = [list(x) for x in dataset.spec.workspace]
     return NerfDecoder(8, (16, 16), ws, nerf_config(rays=12, samples=6, width=16, depth=2, **kw))
@@ -41,11 +52,7 @@ def test_hierarchical_sampling_trains(dataset: Dataset) -> None:
     dec = decoder(dataset, hierarchical=True, importance=4)
     z = torch.randn(2, 2, 8, requires_grad=True)
 
-    class Fixed(torch.nn.Module):
-        def forward(self, *_: torch.Tensor) -> torch.Tensor:
-            return z
-
-    loss, metrics = dec.loss(Fixed(), to_batch(dataset, [0, 1]))
+    loss, metrics = dec.loss(GivenLatent(z), to_batch(dataset, [0, 1]))
     loss.backward()
     assert torch.isfinite(loss) and z.grad is not None and z.grad.abs().sum() > 0
 
@@ -88,16 +95,12 @@ def test_object_balance_gives_a_small_object_its_share_of_rays() -> None:
 def test_silhouette_term_reaches_the_latents(dataset: Dataset) -> None:
     z = torch.randn(2, 2, 8, requires_grad=True)
 
-    class Fixed(torch.nn.Module):
-        def forward(self, *_: torch.Tensor) -> torch.Tensor:
-            return z
-
     grads = []
     for weight in (0.0, 1.0):
         torch.manual_seed(0)
         dec = decoder(dataset, mask_weight=weight, sigma_bias=0.0, condition="every")
         torch.manual_seed(1)
-        loss, metrics = dec.loss(Fixed(), to_batch(dataset, [0, 1]))
+        loss, metrics = dec.loss(GivenLatent(z), to_batch(dataset, [0, 1]))
         grads.append(torch.autograd.grad(loss, z)[0])
         assert ("silhouette" in metrics) == (weight > 0)
     assert not torch.allclose(grads[0], grads[1])
@@ -219,15 +222,11 @@ def test_triplane_decoder_fits_a_scene_from_a_free_latent(dataset: Dataset) -> N
     dec = NerfDecoder(8, (16, 16), ws, cfg)
     z = torch.zeros(1, 2, 8, requires_grad=True)
 
-    class Free(torch.nn.Module):
-        def forward(self, *_: torch.Tensor) -> torch.Tensor:
-            return z
-
     opt = torch.optim.Adam([z, *dec.parameters()], lr=3e-3)
     batch = to_batch(dataset, [0])
     losses = []
     for _ in range(60):
-        loss, _ = dec.loss(Free(), batch)
+        loss, _ = dec.loss(GivenLatent(z), batch)
         opt.zero_grad()
         loss.backward()
         opt.step()
@@ -253,7 +252,7 @@ def test_posed_field_reads_points_in_the_frame_its_latent_names(field: str) -> N
     posed = PosedField(inner, 8, aspect)
     z = torch.randn(1, 2, 8)
     x = torch.rand(1, 7, 3) * 2 - 1
-    with torch.no_grad():  # a pose that ignores z: object 0 shifted by t, rotated 90 deg about z
+    with torch.no_grad():  # a pose that ignores z: every object shifted by t, turned 90 deg about z
         posed.head.weight.zero_()
         posed.head.bias.copy_(torch.tensor([0.2, -0.1, 0.05, 0, 1, 0, -1, 0, 0]))
     sigma, rgb = posed(x, z)
@@ -270,10 +269,6 @@ def test_posed_decoder_trains_its_pose_head(dataset: Dataset) -> None:
     assert isinstance(dec.field, PosedField)
     z = torch.randn(1, 2, 8)
 
-    class Fixed(torch.nn.Module):
-        def forward(self, *_: torch.Tensor) -> torch.Tensor:
-            return z
-
-    loss, _ = dec.loss(Fixed(), to_batch(dataset, [0]))
+    loss, _ = dec.loss(GivenLatent(z), to_batch(dataset, [0]))
     loss.backward()
     assert dec.field.head.weight.grad is not None and dec.field.head.weight.grad.abs().sum() > 0
