@@ -29,7 +29,7 @@ demo: $(STAMP)
 	$(BIN)/nerfrl run experiments/demo.toml --jobs 2
 
 bench: $(STAMP)
-	$(BIN)/python benchmarks/run.py
+	$(BIN)/python benchmarks/run.py $(ONLY)
 
 lint: $(STAMP)
 	$(BIN)/ruff check src tests benchmarks

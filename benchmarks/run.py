@@ -1,5 +1,5 @@
-"""Run every benchmark script in this folder, merge their numbers into benchmarks/results.json;
-exit non-zero if any floor fails.
+"""Run every benchmark script in this folder (or those named: `run.py mesh rl`), merge their
+numbers into benchmarks/results.json; exit non-zero if any floor fails.
 
 Each script measures its subject and a baseline in the same run and reports ratios, because these
 machines are shared and noisy: absolute times mean little, ratios measured together do.
@@ -17,10 +17,18 @@ from pathlib import Path
 HERE = Path(__file__).parent
 
 
-def main() -> int:
-    scripts = sorted(HERE.glob("bench_*.py"))
+def main(names: list[str]) -> int:
+    every = sorted(HERE.glob("bench_*.py"))
+    scripts = [s for s in every if not names or s.stem.removeprefix("bench_") in names]
+    unknown = set(names) - {s.stem.removeprefix("bench_") for s in every}
+    if unknown:
+        valid = ", ".join(s.stem.removeprefix("bench_") for s in every)
+        print(f"unknown benchmark {', '.join(sorted(unknown))}; valid: {valid}", file=sys.stderr)
+        return 2
     failed = []
-    results: dict[str, object] = {}
+    path = HERE / "results.json"
+    kept = json.loads(path.read_text()) if names and path.exists() else {}
+    results: dict[str, object] = {k: v for k, v in kept.items() if k != "failed"}
     with tempfile.TemporaryDirectory() as out:
         env = {**os.environ, "NERFRL_BENCH_OUT": out}
         for script in scripts:
@@ -29,9 +37,10 @@ def main() -> int:
                 failed.append(script.name)
         for f in sorted(Path(out).glob("*.json")):
             results[f.stem] = json.loads(f.read_text())
-    results["failed"] = failed
-    (HERE / "results.json").write_text(json.dumps(results, indent=1))
-    print(f"\nwrote {HERE / 'results.json'}")
+    rerun = {s.name for s in scripts}
+    results["failed"] = sorted(set(kept.get("failed", [])) - rerun | set(failed))
+    path.write_text(json.dumps(results, indent=1))
+    print(f"\nwrote {path}")
     print(
         f"\n{len(scripts) - len(failed)} passed, {len(failed)} failed"
         + (f": {', '.join(failed)}" if failed else "")
@@ -40,4 +49,4 @@ def main() -> int:
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    sys.exit(main(sys.argv[1:]))

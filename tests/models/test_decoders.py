@@ -57,6 +57,27 @@ def test_hierarchical_sampling_trains(dataset: Dataset) -> None:
     assert torch.isfinite(loss) and z.grad is not None and z.grad.abs().sum() > 0
 
 
+def test_loss_views_split_each_scenes_rays_among_distinct_views(dataset: Dataset) -> None:
+    torch.manual_seed(0)
+    dec = decoder(dataset, loss_views=2)
+    calls = []
+    sample = dec.sample_pixels
+
+    def recorded(masks: torch.Tensor, cams: torch.Tensor, images: torch.Tensor,
+                 rays: int = 0) -> torch.Tensor:  # fmt: skip
+        calls.append((cams, rays))
+        return sample(masks, cams, images, rays)
+
+    dec.sample_pixels = recorded  # type: ignore[method-assign]
+    z = torch.randn(2, 2, 8, requires_grad=True)
+    loss, _ = dec.loss(GivenLatent(z), to_batch(dataset, [0, 1]))
+    (cams, rays), = calls
+    assert cams.shape == (4, 3, 4) and rays == 6  # 2 scenes x 2 views, 12 rays each split
+    assert not torch.equal(cams[0], cams[1]) and not torch.equal(cams[2], cams[3])
+    loss.backward()
+    assert z.grad is not None and z.grad.abs().sum() > 0
+
+
 def test_foreground_rays_come_from_the_dilated_mask(dataset: Dataset) -> None:
     torch.manual_seed(0)
     dec = decoder(dataset, fg_fraction=1.0, dilate=1)

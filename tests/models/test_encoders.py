@@ -7,7 +7,7 @@ from nerfrl.models import build_model, nerf
 from nerfrl.models.data import Dataset, to_batch
 from nerfrl.models.encoders import FieldEncoder, ImageEncoder
 from nerfrl.models.encoders.convnet import ConvNet
-from nerfrl.models.encoders.image import normalise_cameras, pixel_rays
+from nerfrl.models.encoders.image import normalise_cameras, pixel_rays, spatial_softargmax
 from nerfrl.models.encoders.resnet import Conv, ResNet18, fuse_batchnorm
 from tests.conftest import tiny
 
@@ -158,6 +158,34 @@ def test_flattened_maps_keep_where_objects_are() -> None:
         ImageEncoder(2, (64, 64), cnn="vgg")
     with pytest.raises(ValueError, match="valid: mean, flatten"):
         ImageEncoder(2, (64, 64), pool="max")
+
+
+def test_spatial_softargmax_finds_each_channels_peak() -> None:
+    logits = torch.zeros(1, 2, 4, 6)
+    logits[0, 0, 1, 3] = 60.0  # row 1 of 4, column 3 of 6
+    xy = spatial_softargmax(logits)
+    assert torch.allclose(xy[0], torch.tensor([0.2, 0.0, -1 / 3, 0.0]), atol=1e-5)
+
+
+@pytest.mark.parametrize("cnn", ["convnet", "resnet18"])
+def test_keypoints_read_the_stride_4_map_beside_the_features(cnn: str) -> None:
+    torch.manual_seed(0)
+    enc = ImageEncoder(1, (64, 64), 8, enc_res=0, cnn=cnn, pool="flatten", norm="group",
+                       keypoints=3)  # fmt: skip
+    c, h, w = enc.cnn.map_size(64, 64)
+    assert enc.g[0].in_features == c * h * w + 2 * 3 + 12
+    images, cams = torch.full((1, 1, 64, 64, 3), 0.9), torch.eye(3, 4)[None, None] + 0.01
+    points = []
+    for col in (20, 22):  # a blob moved by half a stride-4 cell
+        masks = torch.zeros(1, 1, 1, 64, 64)
+        masks[..., 30:34, col : col + 4] = 1
+        x = (images[:, 0] * masks[:, 0, 0, ..., None]).permute(0, 3, 1, 2) - 0.5
+        early = enc.cnn.stages(x.contiguous())[0]
+        assert early.shape[-2:] == (16, 16)
+        points.append(spatial_softargmax(enc.kp(early)))
+    assert not torch.allclose(points[0], points[1], atol=1e-5)
+    enc(images, masks, cams).sum().backward()
+    assert enc.kp.weight.grad is not None and enc.kp.weight.grad.abs().sum() > 0
 
 
 def test_paper_preset_builds_the_authors_architecture() -> None:

@@ -109,3 +109,12 @@ def test_positional_encoding_and_chunked() -> None:
     assert torch.allclose(pe[:, 3], torch.sin(torch.pi * x[:, 0]))
     f = nerf.chunked(lambda a, b: a * b, 3)
     assert torch.equal(f(x, x + 1), x * (x + 1))
+
+
+@pytest.mark.parametrize("radius", [0, 1, 10])
+def test_grow_is_the_square_max_pool(radius: int) -> None:
+    torch.manual_seed(0)
+    masks = (torch.rand(3, 2, 40, 33) > 0.98).float()
+    square = torch.nn.functional.max_pool2d(masks, 2 * radius + 1, 1, radius)
+    assert torch.equal(nerf.grow(masks, radius), square)
+    assert nerf.grow(masks, radius).sum() >= masks.sum()

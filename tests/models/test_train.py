@@ -92,3 +92,14 @@ def test_weight_average_follows_the_weights_with_a_ramped_decay() -> None:
         avg.update(net)
     assert torch.allclose(avg.model.weight, net.weight, atol=1e-6)
     assert not avg.model.weight.requires_grad and net.weight.requires_grad
+
+
+def test_learning_rate_warms_up_then_decays_to_its_final_fraction() -> None:
+    from nerfrl.models.train import lr_at
+
+    cfg = tiny(lr=1e-3, warmup=10, lr_final=0.1)
+    assert lr_at(cfg, 0, 0.0) == pytest.approx(1e-4)  # step 1 of 10 warm-up steps
+    assert lr_at(cfg, 9, 0.0) == pytest.approx(1e-3)
+    assert lr_at(cfg, 500, 0.5) == pytest.approx(1e-3 * 0.1**0.5)
+    assert lr_at(cfg, 1000, 1.0) == pytest.approx(1e-4) == lr_at(cfg, 2000, 1.7)
+    assert lr_at(tiny(lr=1e-3), 500, 0.5) == pytest.approx(1e-3)  # lr_final 1: constant

@@ -84,7 +84,7 @@ def test_stage_modules_do_not_import_torch_at_import_time() -> None:
             "print('torch' in sys.modules)")  # fmt: skip
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
     assert out.stdout.strip() == "False"
-    assert pretrain.INPUTS == {"data": "collect"} and pretrain.VERSION == 6
+    assert pretrain.INPUTS == {"data": "collect"} and pretrain.VERSION == 7
     assert set(pretrain.PRESETS) == {"tiny", "cpu", "paper"}
     assert all(hasattr(pretrain.Config, k) for k in pretrain.SUMMARY)
 

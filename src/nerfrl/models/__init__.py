@@ -28,6 +28,7 @@ class ModelConfig(NerfConfig, Protocol):
     pool: str
     hidden: int
     ray_inputs: bool
+    keypoints: int
     curl_view: int
 
 
@@ -74,7 +75,7 @@ def encoder_kwargs(cfg: ModelConfig, spec: DataSpec) -> dict[str, Any]:
         kw |= {"views": [cfg.curl_view], "use_masks": False}
     if cfg.encoder == "image":
         kw |= {"enc_res": cfg.enc_res, "norm": cfg.norm, "cnn": cfg.cnn, "pool": cfg.pool,
-               "hidden": cfg.hidden, "ray_inputs": cfg.ray_inputs}
+               "hidden": cfg.hidden, "ray_inputs": cfg.ray_inputs, "keypoints": cfg.keypoints}
     else:
         kw |= {"workspace": field_box(spec, cfg.field_cube), "grid": cfg.grid}
     return kw

@@ -11,6 +11,7 @@ from collections.abc import Callable
 
 import torch
 from torch import Tensor
+from torch.nn import functional as F
 
 
 def pixel_centres(h: int, w: int, device: torch.device | str = "cpu") -> Tensor:
@@ -117,6 +118,16 @@ def hierarchical_samples(
     fine = e0 + frac * (e1 - e0)
     merged, _ = torch.sort(torch.cat([t, fine.detach()], -1), -1)
     return merged, deltas_from_samples(merged, near, far)
+
+
+def grow(masks: Tensor, radius: int) -> Tensor:
+    """Square dilation by `radius` pixels: a row then a column max-pool, the same result as one
+    (2r+1)^2 pool at a fifth of its cost for r = 10. masks [N, C, H, W] float -> same shape."""
+    if radius <= 0:
+        return masks
+    k = 2 * radius + 1
+    rows = F.max_pool2d(masks, (1, k), 1, (0, radius))
+    return F.max_pool2d(rows, (k, 1), 1, (radius, 0))
 
 
 def positional_encoding(x: Tensor, freqs: int) -> Tensor:

@@ -16,8 +16,8 @@ from typing import Any
 import numpy as np
 import torch
 from torch import Tensor
-from torch.nn import functional as F
 
+from nerfrl.models import nerf
 from nerfrl.models.data import Dataset
 
 Targets = dict[str, dict[str, np.ndarray]]  # object -> target name -> [N] values
@@ -28,8 +28,7 @@ def loss_region(masks: Tensor, dilate: int) -> Tensor:
     union = masks.float().amax(-3)
     shape = union.shape
     flat = union.reshape(-1, 1, *shape[-2:])
-    k = 2 * dilate + 1
-    return (F.max_pool2d(flat, k, 1, dilate) > 0).reshape(shape)
+    return (nerf.grow(flat, dilate) > 0).reshape(shape)
 
 
 def psnr_of(mse: float) -> float:
@@ -208,7 +207,6 @@ class Reporter:
         seed: int = 0,
         geometry: int = 0,
     ) -> None:
-        from nerfrl.models import nerf
         from nerfrl.models.data import to_batch
 
         rng = np.random.default_rng(seed)

@@ -24,12 +24,13 @@ from nerfrl.models.data import Batch, Dataset, epoch_batches, prefetch, split, t
 
 # Model fields older pretrain artifacts predate, with the values those artifacts were built with
 # (version 1 had no `norm` and used GroupNorm; version 3 added the rest, 5 the field's kind, 6
-# its pose).
+# its pose, 7 keypoints, loss views and the learning-rate decay).
 OLDER_DEFAULTS: dict[str, Any] = {
     "norm": "group", "cnn": "resnet18", "pool": "mean", "hidden": 256, "condition": "input",
     "sigma_bias": -3.0, "rgb_bias": -3.0, "balance": "pixels", "mask_weight": 0.0, "embed": 0,
     "field": "mlp", "plane_res": 32, "plane_channels": 16, "ray_inputs": False,  # version 5
     "pose": False,  # version 6
+    "loss_views": 1, "keypoints": 0, "lr_final": 1.0,  # version 7
 }  # fmt: skip
 
 
@@ -150,9 +151,11 @@ def plot_quality(path: Path, rows: list[dict[str, float]]) -> None:
     plt.close(fig)
 
 
-def lr_at(cfg: Any, step: int) -> float:
-    """Linear warm-up over `cfg.warmup` steps, then constant."""
-    return cfg.lr * min(1.0, (step + 1) / cfg.warmup) if cfg.warmup > 0 else cfg.lr
+def lr_at(cfg: Any, step: int, progress: float = 0.0) -> float:
+    """Linear warm-up over `cfg.warmup` steps, then an exponential decay to `cfg.lr_final` x lr
+    at the end of training (`progress` 0 -> 1; nerf-pytorch decays to 0.1x)."""
+    warm = min(1.0, (step + 1) / cfg.warmup) if cfg.warmup > 0 else 1.0
+    return cfg.lr * warm * cfg.lr_final ** min(1.0, progress)
 
 
 class WeightAverage:
@@ -240,6 +243,11 @@ def train(cfg: Any, ds: Dataset, out_dir: Path, progress: bool = True) -> dict[s
     def out_of_time() -> bool:
         return cfg.minutes > 0 and train_s >= 60 * cfg.minutes
 
+    def progress() -> float:
+        """How far training is: by steps, or by time when a time limit comes first."""
+        by_time = train_s / (60 * cfg.minutes) if cfg.minutes > 0 else 0.0
+        return max(step / max(1, cfg.epochs * per_epoch), by_time)
+
     untrained = report(0)
     if cfg.epochs == 0:
         keep(0, untrained)
@@ -254,7 +262,7 @@ def train(cfg: Any, ds: Dataset, out_dir: Path, progress: bool = True) -> dict[s
             for _, batch in prefetch(batches, lambda idx: to_batch(ds, idx)):
                 t_step = time.perf_counter()
                 for group in opt.param_groups:
-                    group["lr"] = lr_at(cfg, step)
+                    group["lr"] = lr_at(cfg, step, progress())
                 batch = batch.to(device)
                 with torch.autocast(device.type, dtype=dtype, enabled=amp):
                     loss, _ = model.loss(batch)

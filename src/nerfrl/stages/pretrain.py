@@ -12,7 +12,9 @@ from pathlib import Path
 from nerfrl.errors import check_fields
 from nerfrl.names import BALANCES, CONDITIONS, FIELDS, LOADERS
 
-VERSION = 6  # 6: --pose; 5: --field; 4: error shares, --report-geometry; 3: the report
+# 7: --keypoints, --loss-views, --lr-final; 6: --pose; 5: --field; 4: error shares,
+# --report-geometry; 3: the report
+VERSION = 7
 INPUTS: dict[str, str] = {"data": "collect"}
 SUMMARY: tuple[str, ...] = ("encoder", "decoder", "epochs", "rays", "samples")
 
@@ -27,6 +29,7 @@ class Config:
     batch: int = 3  # scenes per step (paper: 3, one random view each for NeRF decoders)
     lr: float = 1e-4  # Adam learning rate
     rays: int = 1024  # rays per scene per step
+    loss_views: int = 1  # views per scene the NeRF loss draws its rays from (paper: 1)
     samples: int = 100  # stratified samples per ray inside the workspace box
     hierarchical: bool = False  # paper: no hierarchical sampling
     importance: int = 0  # extra hierarchical samples (0: as many as `samples`)
@@ -49,6 +52,7 @@ class Config:
     pool: str = "mean"  # image encoder CNN map -> feature: mean (global pooling) | flatten
     hidden: int = 256  # image encoder per-view feature width (the authors': 128)
     ray_inputs: bool = False  # image encoder: each masked pixel also gets its world ray (6 ch.)
+    keypoints: int = 0  # image encoder: spatial-softmax keypoints per view (stride-4 map; 0: none)
     condition: str = "input"  # z in the NeRF MLP: input (first layer) | every (layer) | film
     sigma_bias: float = -3.0  # NeRF density output bias at initialisation
     rgb_bias: float = -3.0  # NeRF colour output bias at initialisation (sigmoid: 0.05)
@@ -56,6 +60,7 @@ class Config:
     # (objects + the target's edges) | colours (objects, half by inverse colour frequency)
     mask_weight: float = 0.0  # weight of the per-object silhouette loss (paper: none)
     warmup: int = 0  # steps of linear learning-rate warm-up
+    lr_final: float = 1.0  # learning rate at the end as a fraction of lr (exponential decay)
     ema: float = 0.0  # decay of the weight average that reports and checkpoints use (0: none)
     minutes: float = 0.0  # stop after this much training time (0: none; machine-dependent)
     curl_view: int = 0  # the single view CURL encodes
@@ -75,10 +80,11 @@ class Config:
 
         check_fields(
             self,
-            positive=("batch", "lr", "rays", "samples", "latent", "width", "depth", "hidden",
-                      "val_samples", "checkpoints", "grid", "plane_channels"),
+            positive=("batch", "lr", "lr_final", "rays", "loss_views", "samples", "latent",
+                      "width", "depth", "hidden", "val_samples", "checkpoints", "grid",
+                      "plane_channels"),
             nonnegative=("epochs", "importance", "dilate", "freqs", "embed", "field_cube",
-                         "enc_res", "mask_weight", "warmup", "minutes", "curl_view",
+                         "enc_res", "keypoints", "mask_weight", "warmup", "minutes", "curl_view",
                          "report_every", "report_geometry", "seed", "cache_mb"),
             fraction=("fg_fraction", "val_fraction", "ema"),
             choices={"cnn": ("resnet18", "convnet"), "pool": ("mean", "flatten"),

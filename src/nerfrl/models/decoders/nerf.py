@@ -35,6 +35,7 @@ class NerfConfig(FieldConfig, Protocol):
     """... and those that shape the decoder's rays and loss."""
 
     rays: int
+    loss_views: int
     samples: int
     hierarchical: bool
     importance: int
@@ -158,6 +159,7 @@ class NerfDecoder(nn.Module):
             raise ValueError(f"unknown balance {cfg.balance!r}; valid: {', '.join(BALANCES)}")
         self.res = (int(res[0]), int(res[1]))
         self.rays, self.samples, self.chunk = cfg.rays, cfg.samples, chunk
+        self.loss_views = cfg.loss_views
         self.hierarchical, self.importance = cfg.hierarchical, cfg.importance or cfg.samples
         self.fg_fraction, self.dilate = cfg.fg_fraction, cfg.dilate
         self.balance, self.mask_weight = cfg.balance, cfg.mask_weight
@@ -202,24 +204,24 @@ class NerfDecoder(nn.Module):
             colour, _, alpha = shade(t, deltas)
         return colour, alpha
 
-    def sample_pixels(self, masks: Tensor, cameras: Tensor, images: Tensor | None = None) -> Tensor:
+    def sample_pixels(self, masks: Tensor, cameras: Tensor, images: Tensor | None = None,
+                      rays: int = 0) -> Tensor:
         """Training pixels: `fg_fraction` of the rays from the loss region (per object unless
         balance="pixels"), the rest from other pixels whose ray crosses the workspace box.
 
         masks: [B, m, H, W] object masks; cameras: [B, 3, 4]; images [B, H, W, 3], which the
-        "edges" and "colours" balances read (without them they draw as "objects")
-        -> pixel indices [B, rays].
+        "edges" and "colours" balances read (without them they draw as "objects"); rays: per
+        row (0: `self.rays`) -> pixel indices [B, rays].
         """
         h, w = self.res
         pix = nerf.pixel_centres(h, w, masks.device)
         o, d = nerf.camera_rays(cameras, pix.expand(masks.shape[0], -1, 2))
         hit = nerf.ray_box(o, d, self.lo, self.hi)[2].float()
-        k = 2 * self.dilate + 1
-        grown = F.max_pool2d(masks.float(), k, 1, self.dilate).flatten(2) * hit[:, None]
+        grown = nerf.grow(masks.float(), self.dilate).flatten(2) * hit[:, None]
         fg = grown.amax(1)
         fg_density = fg / fg.sum(1, keepdim=True).clamp_min(1)
         if self.balance != "pixels":  # each object's own mask, and the region, one share each
-            own = F.max_pool2d(masks.float(), 3, 1, 1).flatten(2) * hit[:, None]
+            own = nerf.grow(masks.float(), 1).flatten(2) * hit[:, None]
             own = own / own.sum(2, keepdim=True).clamp_min(1)
             if self.balance == "colours" and images is not None:
                 own = 0.5 * own + 0.5 * colour_balanced(images, masks, hit)
@@ -234,20 +236,27 @@ class NerfDecoder(nn.Module):
         f = torch.where(n_fg > 0, f, torch.zeros_like(f))
         weights = f * fg_density + (1 - f) * bg / n_bg.clamp_min(1)
         weights = torch.where(weights.sum(1, keepdim=True) > 0, weights, torch.ones_like(weights))
-        return torch.multinomial(weights, self.rays, replacement=True)
+        return torch.multinomial(weights, rays or self.rays, replacement=True)
 
     def loss(self, encoder: nn.Module, batch: Batch) -> tuple[Tensor, dict[str, float]]:
-        """||I^i o M_tot - D(z, K^i)||^2 on sampled rays of one random input view per scene
-        (+ mask_weight x the silhouette error of every object's visible opacity)."""
+        """||I^i o M_tot - D(z, K^i)||^2 on sampled rays of `loss_views` random input views per
+        scene (the paper: one), the scene's rays split among them (+ mask_weight x the
+        silhouette error of every object's visible opacity)."""
         z = encoder(batch.images, batch.masks, batch.cameras)
         b, v, h, w, _ = batch.images.shape
-        view = torch.randint(v, (b,), device=z.device)
-        ar = torch.arange(b, device=z.device)
+        n = min(self.loss_views, v)
+        if n == 1:
+            view = torch.randint(v, (b, 1), device=z.device)
+        else:  # n distinct views per scene
+            view = torch.rand(b, v, device=z.device).argsort(1)[:, :n]
+        ar = torch.arange(b, device=z.device)[:, None].expand(b, n).reshape(-1)
+        view = view.reshape(-1)
+        z = z.repeat_interleave(n, 0)
         cams = batch.cameras[ar, view]
-        target = batch.target[ar, view].reshape(b, h * w, 3)
-        masks = batch.masks[ar, view]  # [B, m, H, W]
-        idx = self.sample_pixels(masks, cams, batch.images[ar, view])
-        pix = nerf.pixel_centres(h, w, z.device)[idx]  # [B, R, 2]
+        target = batch.target[ar, view].reshape(b * n, h * w, 3)
+        masks = batch.masks[ar, view]  # [B n, m, H, W]
+        idx = self.sample_pixels(masks, cams, batch.images[ar, view], -(-self.rays // n))
+        pix = nerf.pixel_centres(h, w, z.device)[idx]  # [B n, R / n, 2]
         origins, dirs = nerf.camera_rays(cams, pix)
         colour, alpha = self.render_rays(z, origins, dirs, perturb=True)
         mse = (colour.float() - target.gather(1, idx[..., None].expand(-1, -1, 3))).pow(2).mean()

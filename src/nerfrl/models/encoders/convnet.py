@@ -21,12 +21,15 @@ class ConvNet(nn.Module):
     """
 
     channels = (32, 64, 128, 128)
+    early_channels = channels[1]  # the stride-4 map `stages` also returns
 
     def __init__(self, norm: str = "none", in_channels: int = 3) -> None:
         super().__init__()
         layers: list[nn.Module] = []
         c_in = in_channels
-        for c in self.channels:
+        for i, c in enumerate(self.channels):
+            if i == 2:
+                self.split = len(layers)
             layers.append(nn.Conv2d(c_in, c, 4, 2, 1, bias=norm == "none"))
             if norm != "none":
                 layers.append(norm_layer(norm, c))
@@ -41,5 +44,10 @@ class ConvNet(nn.Module):
             h, w = conv_out(h, 4, 2, 1), conv_out(w, 4, 2, 1)
         return cls.channels[-1], h, w
 
+    def stages(self, x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """(the stride-4 map [B, 64, H/4, W/4], the last map)."""
+        early = self.net[: self.split](x.contiguous(memory_format=torch.channels_last))
+        return early, self.net[self.split :](early).contiguous()
+
     def forward(self, x: torch.Tensor) -> torch.Tensor:
-        return self.net(x.contiguous(memory_format=torch.channels_last)).contiguous()
+        return self.stages(x)[1]

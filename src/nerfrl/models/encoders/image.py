@@ -52,6 +52,18 @@ def pixel_rays(cameras: Tensor, res: tuple[int, int]) -> Tensor:
     return rays.reshape(b, v, h, w, 6).permute(0, 1, 4, 2, 3)
 
 
+def spatial_softargmax(logits: Tensor) -> Tensor:
+    """Each channel's expected image position under its softmax over the map (a deep spatial
+    autoencoder's keypoints, Finn et al. 2016): sub-cell positions a flattened map only implies.
+
+    logits [N, K, h, w] -> [N, 2K]: x then y, each in [-1, 1]."""
+    n, k, h, w = logits.shape
+    p = logits.flatten(2).softmax(-1).reshape(n, k, h, w)
+    xs = torch.linspace(-1.0, 1.0, w, device=logits.device, dtype=p.dtype)
+    ys = torch.linspace(-1.0, 1.0, h, device=logits.device, dtype=p.dtype)
+    return torch.cat([(p.sum(2) * xs).sum(-1), (p.sum(3) * ys).sum(-1)], 1)
+
+
 def mlp(sizes: list[int]) -> nn.Sequential:
     """Linear layers with ReLU between them (none after the last)."""
     layers: list[nn.Module] = []
@@ -71,7 +83,9 @@ class ImageEncoder(nn.Module):
     it, so where an object sits in the image survives into the feature. BatchNorm by default for
     the ResNet: with GroupNorm the NeRF loss drove its last stages to a constant across scenes.
     ray_inputs: every masked pixel also carries its world ray (`pixel_rays`), six more input
-    channels, zero outside the mask like its colour.
+    channels, zero outside the mask like its colour. keypoints > 0: a 1x1 convolution on the
+    CNN's stride-4 map gives that many spatial-softmax keypoints per view (`spatial_softargmax`),
+    read beside the map's features: where a small part sits, to a fraction of a cell.
     """
 
     def __init__(
@@ -88,6 +102,7 @@ class ImageEncoder(nn.Module):
         cnn: str = "resnet18",
         pool: str = "mean",
         ray_inputs: bool = False,
+        keypoints: int = 0,
     ) -> None:
         super().__init__()
         if cnn not in BACKBONES:
@@ -109,7 +124,8 @@ class ImageEncoder(nn.Module):
             self.cnn = ConvNet(norm=norm, in_channels=c_in)
         c, mh, mw = BACKBONES[cnn].map_size(*self.size)
         feat = c if pool == "mean" else c * mh * mw
-        self.g = mlp([feat + 12, hidden, hidden])
+        self.kp = nn.Conv2d(BACKBONES[cnn].early_channels, keypoints, 1) if keypoints else None
+        self.g = mlp([feat + 2 * keypoints + 12, hidden, hidden])
         self.h = mlp([hidden, hidden, self.k])
 
     def forward(self, images: Tensor, masks: Tensor, cameras: Tensor) -> Tensor:
@@ -127,8 +143,10 @@ class ImageEncoder(nn.Module):
             x = torch.cat([x, rays.reshape(b * v * mm, 6, h, w)], 1)
         if (h, w) != self.size:
             x = F.interpolate(x, size=self.size, mode="area")
-        fmap = self.cnn(x.contiguous())
+        early, fmap = self.cnn.stages(x.contiguous())
         feats = fmap.mean((2, 3)) if self.pool == "mean" else fmap.flatten(1)
+        if self.kp is not None:
+            feats = torch.cat([feats, spatial_softargmax(self.kp(early).float())], 1)
         feats = feats.reshape(b, v, mm, -1)
         cams = normalise_cameras(cameras, self.res)[:, :, None].expand(b, v, mm, 12)
         per_view = self.g(torch.cat([feats, cams], -1))

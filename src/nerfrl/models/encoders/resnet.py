@@ -99,6 +99,7 @@ class ResNet18(nn.Module):
     """
 
     feature_dim = 512
+    early_channels = 64  # layer 1's stride-4 map, which `stages` also returns
 
     def __init__(
         self,
@@ -126,12 +127,16 @@ class ResNet18(nn.Module):
             if isinstance(m, nn.Conv2d):
                 nn.init.kaiming_normal_(m.weight, mode="fan_out", nonlinearity="relu")
 
-    def forward(self, x: torch.Tensor) -> torch.Tensor:
+    def stages(self, x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """(layer 1's stride-4 map, layer 4's map)."""
         # The 3-channel stem runs channels-last: its conv and max-pool are 2-10x faster on CPU
         # (the later stages are faster contiguous).
         x = x.contiguous(memory_format=torch.channels_last)
-        x = self.maxpool(torch.relu(self.bn1(self.conv1(x)))).contiguous()
-        x = self.layer4(self.layer3(self.layer2(self.layer1(x))))
+        early = self.layer1(self.maxpool(torch.relu(self.bn1(self.conv1(x)))).contiguous())
+        return early, self.layer4(self.layer3(self.layer2(early)))
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        x = self.stages(x)[1]
         if self.pool == "none":
             return x
         return self.fc(torch.flatten(nn.functional.adaptive_avg_pool2d(x, 1), 1))
