@@ -116,7 +116,9 @@ def test_prefetch_keeps_the_order_and_hands_errors_on() -> None:
     assert threading.active_count() == before
 
 
-def test_streamed_training_gives_the_same_encoder(chunked: Path, tmp_path: Path) -> None:
+def test_streamed_training_gives_the_same_encoder(
+    chunked: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
     cfg = tiny(encoder="image", decoder="comp-nerf", epochs=1, batch=3, val_samples=2,
                checkpoints=(1,), device="cpu")  # fmt: skip
     runs = {}
@@ -127,3 +129,4 @@ def test_streamed_training_gives_the_same_encoder(chunked: Path, tmp_path: Path)
         runs[how] = torch.load(tmp_path / how / "checkpoints" / "epoch_0001.pt")["model"]
     assert runs["memory"].keys() == runs["stream"].keys()
     assert all(torch.equal(runs["memory"][k], runs["stream"][k]) for k in runs["memory"])
+    assert "report:" not in capsys.readouterr().err  # progress=False: quiet

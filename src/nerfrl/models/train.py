@@ -243,7 +243,7 @@ def train(cfg: Any, ds: Dataset, out_dir: Path, progress: bool = True) -> dict[s
     def out_of_time() -> bool:
         return cfg.minutes > 0 and train_s >= 60 * cfg.minutes
 
-    def progress() -> float:
+    def done_fraction() -> float:
         """How far training is: by steps, or by time when a time limit comes first."""
         by_time = train_s / (60 * cfg.minutes) if cfg.minutes > 0 else 0.0
         return max(step / max(1, cfg.epochs * per_epoch), by_time)
@@ -262,7 +262,7 @@ def train(cfg: Any, ds: Dataset, out_dir: Path, progress: bool = True) -> dict[s
             for _, batch in prefetch(batches, lambda idx: to_batch(ds, idx)):
                 t_step = time.perf_counter()
                 for group in opt.param_groups:
-                    group["lr"] = lr_at(cfg, step, progress())
+                    group["lr"] = lr_at(cfg, step, done_fraction())
                 batch = batch.to(device)
                 with torch.autocast(device.type, dtype=dtype, enabled=amp):
                     loss, _ = model.loss(batch)
