@@ -4,19 +4,23 @@
 # autoencoder for the same training minutes, and the untrained encoder (`--epochs 0`). Each is
 # frozen with its probes also scored on a dataset collected with another seed. The two trainings
 # run side by side, each pinned to one core. Everything already in the store is reused.
-#   [MINUTES=30] experiments/cpu-representation.sh [ENV...]   (default: door)
+# Both train for the issue's budget (door 28 minutes, push and mug 45) unless MINUTES is set.
+#   [MINUTES=N] experiments/cpu-representation.sh [ENV...]   (default: door)
 set -euo pipefail
 NERFRL=${NERFRL:-.venv/bin/nerfrl}
 pin() { OMP_NUM_THREADS=1 taskset -c "$1" "${@:2}"; }
 for env in ${@:-door}; do
   data=$($NERFRL collect "$env" --preset cpu --seed 0)
   other=$($NERFRL collect "$env" --n 1000 --seed 1)
+  if [ "$env" = door ]; then budget=28; else budget=45; fi
+  minutes=${MINUTES:-$budget}
   common=(--data "$data" --encoder image --preset cpu)
-  pin 0 $NERFRL pretrain "${common[@]}" --decoder comp-nerf > "/tmp/nerfrl-$env-nerf" &
+  pin 0 $NERFRL pretrain "${common[@]}" --decoder comp-nerf --epochs 1000 --minutes "$minutes" \
+    > "/tmp/nerfrl-$env-nerf" &
   # the conv. decoder at the NeRF's lr 1e-3 collapses to a black image in 50 steps (its encoder
   # then stops changing); at the paper's 1e-4 it keeps learning
   pin 1 $NERFRL pretrain "${common[@]}" --decoder comp-conv --lr 1e-4 --warmup 0 --epochs 1000 \
-    --minutes "${MINUTES:-30}" > "/tmp/nerfrl-$env-conv" &
+    --minutes "$minutes" > "/tmp/nerfrl-$env-conv" &
   wait
   untrained=$($NERFRL pretrain "${common[@]}" --decoder comp-nerf --epochs 0)
   ids=("$(cat "/tmp/nerfrl-$env-nerf")" "$(cat "/tmp/nerfrl-$env-conv")" "$untrained")

@@ -14,6 +14,8 @@ CONDITIONS: tuple[str, ...] = ("input", "every", "film")
 """Where a NeRF field's latent enters its MLP (models.decoders.nerf.LatentField)."""
 FIELDS: tuple[str, ...] = ("mlp", "triplane")
 """What a NeRF decoder's latent-conditioned field is (models.decoders.nerf.FIELD_CLASSES)."""
+MERGES: tuple[str, ...] = ("mean", "concat")
+"""How an image encoder joins its per-view features (models.encoders.image.ImageEncoder)."""
 BALANCES: tuple[str, ...] = ("pixels", "objects", "edges", "colours")
 """How a NeRF decoder draws its loss-region rays (models.decoders.nerf.NerfDecoder)."""
 

@@ -188,6 +188,47 @@ def test_keypoints_read_the_stride_4_map_beside_the_features(cnn: str) -> None:
     assert enc.kp.weight.grad is not None and enc.kp.weight.grad.abs().sum() > 0
 
 
+def test_concat_merge_tells_apart_what_the_mean_of_mirrored_views_cancels() -> None:
+    # two views that are mirror images of each other (same camera input): a blob at column c in
+    # view 0 sits at 60 - c in view 1, so a blob and its mirror give the same pair of images in
+    # swapped order. The mean over views cannot tell them apart; the concatenation can.
+    torch.manual_seed(0)
+    kw = {"enc_res": 0, "cnn": "convnet", "pool": "flatten", "norm": "group"}
+    mean = ImageEncoder(1, (64, 64), 8, **kw)
+    cat = ImageEncoder(1, (64, 64), 8, merge="concat", n_views=2, **kw)
+    assert cat.h[0].in_features == 2 * cat.g[-1].out_features
+    images, cams = torch.full((1, 2, 64, 64, 3), 0.9), torch.eye(3, 4).expand(1, 2, 3, 4)
+
+    def masks(col: int) -> torch.Tensor:
+        m = torch.zeros(1, 1, 1, 64, 64)
+        m[..., 30:34, col : col + 4] = 1
+        return torch.cat([m, m.flip(-1)], 1)  # view 1: the mirror image
+
+    with torch.no_grad():
+        assert torch.allclose(mean(images, masks(12), cams), mean(images, masks(48), cams),
+                              atol=1e-6)  # fmt: skip
+        assert not torch.allclose(cat(images, masks(12), cams), cat(images, masks(48), cams),
+                                  atol=1e-3)  # fmt: skip
+    with pytest.raises(ValueError, match="concat encoder of 2 views got 1"):
+        cat(images[:, :1], masks(12)[:, :1], cams[:, :1])
+    with pytest.raises(ValueError, match="valid: mean, concat"):
+        ImageEncoder(1, (64, 64), merge="sum")
+
+
+def test_concat_merge_takes_the_datasets_view_count_and_mean_keeps_its_stored_arguments() -> None:
+    from nerfrl import stages
+    from nerfrl.models import encoder_kwargs
+    from nerfrl.models.data import DataSpec
+
+    spec = DataSpec("push", ("box", "pusher"), 3, (32, 32), ((-1, -1, 0), (1, 1, 1)), False, 10)
+    make = stages.load("pretrain").make_config
+    kw = encoder_kwargs(make("tiny", env="push", merge="concat"), spec)
+    assert kw["merge"] == "concat" and kw["n_views"] == 3
+    assert "merge" not in encoder_kwargs(make("tiny", env="push"), spec)  # as version 7 stored
+    enc = build_model(make("tiny", env="push", merge="concat"), spec).encoder
+    assert enc.h[0].in_features == 3 * enc.g[-1].out_features
+
+
 def test_paper_preset_builds_the_authors_architecture() -> None:
     from nerfrl import stages
     from nerfrl.models.data import DataSpec

@@ -84,7 +84,7 @@ def test_stage_modules_do_not_import_torch_at_import_time() -> None:
             "print('torch' in sys.modules)")  # fmt: skip
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
     assert out.stdout.strip() == "False"
-    assert pretrain.INPUTS == {"data": "collect"} and pretrain.VERSION == 7
+    assert pretrain.INPUTS == {"data": "collect"} and pretrain.VERSION == 8
     assert set(pretrain.PRESETS) == {"tiny", "cpu", "paper"}
     assert all(hasattr(pretrain.Config, k) for k in pretrain.SUMMARY)
 
@@ -100,3 +100,4 @@ def test_version_2_artifacts_still_load(data_dir: Path, tmp_path: Path) -> None:
     model, _, epoch = load_checkpoint(tmp_path, "last")
     assert epoch == 1 and model.decoder.field.lat.out_features == cfg["width"]
     assert type(model.encoder.cnn).__name__ == "ResNet18" and model.encoder.pool == "mean"
+    assert model.encoder.merge == "mean"

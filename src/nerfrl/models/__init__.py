@@ -29,6 +29,7 @@ class ModelConfig(NerfConfig, Protocol):
     hidden: int
     ray_inputs: bool
     keypoints: int
+    merge: str
     curl_view: int
 
 
@@ -76,6 +77,8 @@ def encoder_kwargs(cfg: ModelConfig, spec: DataSpec) -> dict[str, Any]:
     if cfg.encoder == "image":
         kw |= {"enc_res": cfg.enc_res, "norm": cfg.norm, "cnn": cfg.cnn, "pool": cfg.pool,
                "hidden": cfg.hidden, "ray_inputs": cfg.ray_inputs, "keypoints": cfg.keypoints}
+        if cfg.merge != "mean":  # a mean encoder's stored arguments stay those of version 7
+            kw |= {"merge": cfg.merge, "n_views": len(kw.get("views", range(spec.views)))}
     else:
         kw |= {"workspace": field_box(spec, cfg.field_cube), "grid": cfg.grid}
     return kw

@@ -24,13 +24,14 @@ from nerfrl.models.data import Batch, Dataset, epoch_batches, prefetch, split, t
 
 # Model fields older pretrain artifacts predate, with the values those artifacts were built with
 # (version 1 had no `norm` and used GroupNorm; version 3 added the rest, 5 the field's kind, 6
-# its pose, 7 keypoints, loss views and the learning-rate decay).
+# its pose, 7 keypoints, loss views and the learning-rate decay, 8 the view merge).
 OLDER_DEFAULTS: dict[str, Any] = {
     "norm": "group", "cnn": "resnet18", "pool": "mean", "hidden": 256, "condition": "input",
     "sigma_bias": -3.0, "rgb_bias": -3.0, "balance": "pixels", "mask_weight": 0.0, "embed": 0,
     "field": "mlp", "plane_res": 32, "plane_channels": 16, "ray_inputs": False,  # version 5
     "pose": False,  # version 6
     "loss_views": 1, "keypoints": 0, "lr_final": 1.0,  # version 7
+    "merge": "mean",  # version 8
 }  # fmt: skip
 
 

@@ -10,11 +10,11 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from nerfrl.errors import check_fields
-from nerfrl.names import BALANCES, CONDITIONS, FIELDS, LOADERS
+from nerfrl.names import BALANCES, CONDITIONS, FIELDS, LOADERS, MERGES
 
-# 7: --keypoints, --loss-views, --lr-final; 6: --pose; 5: --field; 4: error shares,
+# 8: --merge; 7: --keypoints, --loss-views, --lr-final; 6: --pose; 5: --field; 4: error shares,
 # --report-geometry; 3: the report
-VERSION = 7
+VERSION = 8
 INPUTS: dict[str, str] = {"data": "collect"}
 SUMMARY: tuple[str, ...] = ("encoder", "decoder", "epochs", "rays", "samples")
 
@@ -53,6 +53,7 @@ class Config:
     hidden: int = 256  # image encoder per-view feature width (the authors': 128)
     ray_inputs: bool = False  # image encoder: each masked pixel also gets its world ray (6 ch.)
     keypoints: int = 0  # image encoder: spatial-softmax keypoints per view (stride-4 map; 0: none)
+    merge: str = "mean"  # image encoder: views -> object by mean (the paper's) | concat (by view)
     condition: str = "input"  # z in the NeRF MLP: input (first layer) | every (layer) | film
     sigma_bias: float = -3.0  # NeRF density output bias at initialisation
     rgb_bias: float = -3.0  # NeRF colour output bias at initialisation (sigmoid: 0.05)
@@ -88,7 +89,7 @@ class Config:
                          "report_every", "report_geometry", "seed", "cache_mb"),
             fraction=("fg_fraction", "val_fraction", "ema"),
             choices={"cnn": ("resnet18", "convnet"), "pool": ("mean", "flatten"),
-                     "condition": CONDITIONS, "balance": BALANCES, "field": FIELDS,
+                     "condition": CONDITIONS, "balance": BALANCES, "merge": MERGES, "field": FIELDS,
                      "plane_res": (8, 16, 32, 64, 128),
                      "loader": LOADERS},
         )  # fmt: skip
@@ -97,8 +98,9 @@ class Config:
 
 # tiny: a smoke test in minutes. cpu: what learns fastest on a 2-core CPU, measured (README,
 # "Making NeRF supervision learn"): a strided CNN on the full-resolution masked views with its
-# map flattened, GroupNorm, z in every layer of a small field, each object's rays balanced, a
-# silhouette term, lr 1e-3 with warm-up, reports and checkpoints on the weights' average.
+# map flattened, the views concatenated (not averaged), GroupNorm, z in every layer of a small
+# field, each object's rays balanced, a silhouette term, lr 1e-3 with warm-up, reports and
+# checkpoints on the weights' average.
 # paper: the authors' architecture and loss region.
 PRESETS: dict[str, dict[str, object]] = {
     "tiny": {"epochs": 3, "rays": 64, "samples": 16, "width": 64, "depth": 3, "grid": 8,
@@ -107,13 +109,15 @@ PRESETS: dict[str, dict[str, object]] = {
     "cpu": {"epochs": 6, "batch": 12, "lr": 1e-3, "warmup": 200, "ema": 0.99, "rays": 64,
             "samples": 32, "width": 128, "depth": 4, "freqs": 4, "condition": "every",
             "rgb_bias": 0.0, "cnn": "convnet", "pool": "flatten", "enc_res": 0, "norm": "group",
+            "merge": "concat",
             "balance": "objects", "dilate": 10, "mask_weight": 1.0, "fg_fraction": 0.8,
             "field_cube": 0.0, "grid": 16, "report_every": 300, "report_geometry": 4,
             "checkpoints": (1, 2, 4, 6),
-            # ~28 (door) and ~20 (push, mug) training minutes on one core for collect's cpu
-            # sizes (door, push: 8000; mug: 4000, whose epochs are half as long)
-            # door: the tri-plane field, +0.4 dB over the MLP field at 28 minutes (README)
-            "door": {"field": "triplane", "width": 64},
+            # for collect's cpu sizes (door, push: 8000; mug: 4000) these epochs outlast the
+            # README's runs, which stop at --minutes 28 (door) and 45 (push, mug)
+            # door: the tri-plane field, +0.4 dB over the MLP field at 28 minutes, and 128 rays
+            # a scene with the learning rate decayed to a tenth (README)
+            "door": {"field": "triplane", "width": 64, "rays": 128, "lr_final": 0.1},
             "push": {"epochs": 4, "checkpoints": (1, 2, 4)},
             "mug": {"epochs": 8, "checkpoints": (2, 4, 8)}},
     # the defaults are the paper's; this adds what only the authors' code says

@@ -9,6 +9,7 @@ from torch.nn import functional as F
 from nerfrl.models import nerf
 from nerfrl.models.encoders.convnet import ConvNet
 from nerfrl.models.encoders.resnet import ResNet18
+from nerfrl.names import MERGES
 
 BACKBONES = {"resnet18": ResNet18, "convnet": ConvNet}
 POOLS = ("mean", "flatten")
@@ -86,6 +87,12 @@ class ImageEncoder(nn.Module):
     channels, zero outside the mask like its colour. keypoints > 0: a 1x1 convolution on the
     CNN's stride-4 map gives that many spatial-softmax keypoints per view (`spatial_softargmax`),
     read beside the map's features: where a small part sits, to a fraction of a cell.
+    merge="mean" averages the per-view features (the paper's eq. 6); "concat" joins them in view
+    order (`n_views` of them) before h_MLP. Why: the features say where an object sits in each
+    image, and for cameras around the scene the same world move goes left in one view and right
+    in the opposite one, so their mean cancels it (push's end-effector: ridge R^2 0.95 from the
+    concatenated features of an untrained encoder, below 0 from their mean); the camera matrix
+    beside the features could undo that only once g_MLP learns to multiply by it.
     """
 
     def __init__(
@@ -103,12 +110,16 @@ class ImageEncoder(nn.Module):
         pool: str = "mean",
         ray_inputs: bool = False,
         keypoints: int = 0,
+        merge: str = "mean",
+        n_views: int = 1,
     ) -> None:
         super().__init__()
         if cnn not in BACKBONES:
             raise ValueError(f"unknown cnn {cnn!r}; valid: {', '.join(BACKBONES)}")
         if pool not in POOLS:
             raise ValueError(f"unknown pool {pool!r}; valid: {', '.join(POOLS)}")
+        if merge not in MERGES:
+            raise ValueError(f"unknown merge {merge!r}; valid: {', '.join(MERGES)}")
         self.res = (int(res[0]), int(res[1]))
         self.compositional = compositional
         self.use_masks = use_masks
@@ -116,7 +127,8 @@ class ImageEncoder(nn.Module):
         self.views = None if views is None else tuple(int(v) for v in views)
         self.m_lat = objects if compositional else 1
         self.k = latent if compositional else latent * objects
-        self.pool, self.ray_inputs = pool, ray_inputs
+        self.pool, self.ray_inputs, self.merge = pool, ray_inputs, merge
+        self.n_views = n_views if merge == "concat" else 1
         c_in = 9 if ray_inputs else 3
         if cnn == "resnet18":
             self.cnn: nn.Module = ResNet18(norm=norm, pool="none", in_channels=c_in)
@@ -126,7 +138,7 @@ class ImageEncoder(nn.Module):
         feat = c if pool == "mean" else c * mh * mw
         self.kp = nn.Conv2d(BACKBONES[cnn].early_channels, keypoints, 1) if keypoints else None
         self.g = mlp([feat + 2 * keypoints + 12, hidden, hidden])
-        self.h = mlp([hidden, hidden, self.k])
+        self.h = mlp([hidden * self.n_views, hidden, self.k])
 
     def forward(self, images: Tensor, masks: Tensor, cameras: Tensor) -> Tensor:
         """images [B, V, H, W, 3] in [0, 1]; masks [B, V, m, H, W]; cameras [B, V, 3, 4]
@@ -149,5 +161,9 @@ class ImageEncoder(nn.Module):
             feats = torch.cat([feats, spatial_softargmax(self.kp(early).float())], 1)
         feats = feats.reshape(b, v, mm, -1)
         cams = normalise_cameras(cameras, self.res)[:, :, None].expand(b, v, mm, 12)
-        per_view = self.g(torch.cat([feats, cams], -1))
-        return self.h(per_view.mean(1))
+        per_view = self.g(torch.cat([feats, cams], -1))  # [B, V, m', hidden]
+        if self.merge == "mean":
+            return self.h(per_view.mean(1))
+        if v != self.n_views:
+            raise ValueError(f"a concat encoder of {self.n_views} views got {v}")
+        return self.h(per_view.transpose(1, 2).flatten(2))
