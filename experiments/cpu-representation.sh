@@ -8,12 +8,12 @@
 #   [MINUTES=N] experiments/cpu-representation.sh [ENV...]   (default: door)
 set -euo pipefail
 NERFRL=${NERFRL:-.venv/bin/nerfrl}
+# shellcheck source=experiments/study.sh
+. "$(dirname "$0")/study.sh"
 pin() { OMP_NUM_THREADS=1 taskset -c "$1" "${@:2}"; }
 for env in ${@:-door}; do
-  data=$($NERFRL collect "$env" --preset cpu --seed 0)
-  other=$($NERFRL collect "$env" --n 1000 --seed 1)
-  if [ "$env" = door ]; then budget=28; else budget=45; fi
-  minutes=${MINUTES:-$budget}
+  study_inputs "$env"
+  minutes=${MINUTES:-$minutes}
   common=(--data "$data" --encoder image --preset cpu)
   pin 0 $NERFRL pretrain "${common[@]}" --decoder comp-nerf --epochs 1000 --minutes "$minutes" \
     > "/tmp/nerfrl-$env-nerf" &

@@ -12,14 +12,14 @@
 # NERF, CONV or UNTRAINED=<freeze id> use that frozen encoder instead of (re)building it.
 set -euo pipefail
 NERFRL=${NERFRL:-.venv/bin/nerfrl}
+# shellcheck source=experiments/study.sh
+. "$(dirname "$0")/study.sh"
 env=${1:-door}
-pin() { OMP_NUM_THREADS=1 taskset -c "$1" "${@:2}"; }
-data=$($NERFRL collect "$env" --preset cpu --seed 0)
-other=$($NERFRL collect "$env" --n 1000 --seed 1)
+study_inputs "$env"
 common=(--data "$data" --encoder image --preset cpu)
 freeze() { $NERFRL freeze --from "$($NERFRL pretrain "${common[@]}" "$@")" --probe-data "$other"; }
-nerf=${NERF:-$(freeze --decoder comp-nerf)}
-conv=${CONV:-$(freeze --decoder comp-conv --lr 1e-4 --warmup 0 --epochs 1000 --minutes 30)}
+nerf=${NERF:-$(freeze --decoder comp-nerf --epochs 1000 --minutes "$minutes")}
+conv=${CONV:-$(freeze --decoder comp-conv --lr 1e-4 --warmup 0 --epochs 1000 --minutes "$minutes")}
 untrained=${UNTRAINED:-$(freeze --decoder comp-nerf --epochs 0)}
 runs=()
 for s in ${SEEDS:-0 1 2}; do runs+=("--encoder $nerf --normalize --seed $s"); done
@@ -33,15 +33,6 @@ single=$([ "$env" = push ] && echo --single-shape || true)  # push keypoints: on
 runs+=("--state keypoints --env $env $single" "--state random --env $env")  # the reference lines
 queue=$(mktemp)
 printf '%s\n' "${runs[@]}" > "$queue"
-take() { flock "$queue" bash -c 'head -n 1 "$0"; sed -i 1d "$0"' "$queue"; }
-lane() {  # core $1 runs the queue's next run until the queue is empty
-  while run=$(take) && [ -n "$run" ]; do
-    # shellcheck disable=SC2086
-    pin "$1" $NERFRL ppo $run --preset cpu 2> "/tmp/nerfrl-rl-$env-$1-$SECONDS.log"
-  done
-}
-lane 0 > "$queue.0" & lane 1 > "$queue.1" &
-wait
-mapfile -t ids < <(cat "$queue.0" "$queue.1")
+mapfile -t ids < <(run_lanes "$queue" "rl-$env")
 mkdir -p "docs/results/$env/rl"
 $NERFRL compare "${ids[@]}" --preset cpu --out "docs/results/$env/rl"

@@ -109,3 +109,31 @@ def test_runs_on_different_eval_steps_are_interpolated() -> None:
     np.testing.assert_allclose(success, [[0, 0.25, 0.5, 0.75], [0, 0.5, 0.75, 1.0]])
     with pytest.raises(ValueError, match="at least one ppo run"):  # lineage slots are not runs
         compare.load_runs({"runs.0.encoder": Path(".")})
+
+
+def test_one_encoder_frozen_at_several_epochs_gives_a_curve_per_epoch(tmp_path: Path) -> None:
+    from nerfrl.models.records import EncoderInfo
+
+    inputs = {}
+    for i, (checkpoint, seed) in enumerate([(1, 0), (3, 0), (1, 1), (3, 1)]):
+        d, enc = tmp_path / f"run{i}", tmp_path / f"enc{i}"
+        d.mkdir()
+        enc.mkdir()
+        EncoderInfo(encoder="image", spec={}, decoder="comp-nerf", checkpoint=checkpoint,
+                    config={"epochs": 6}).write(enc)
+        PolicyInfo({"env": "door", "seed": seed}, "NeRF-RL comp.+image", {}, 8, {}).write(d)
+        (d / "curve.json").write_text(json.dumps(
+            [{"step": s, "success_rate": checkpoint * s / 1000, "mean_return": 0, "episodes": 0,
+              "eval_episodes": 30} for s in (0, 100)]))
+        inputs |= {f"runs.{i}": d, f"runs.{i}.encoder": enc}
+    assert [r.method for r in compare.load_runs(inputs)] == [
+        "NeRF-RL comp.+image, epoch 1", "NeRF-RL comp.+image, epoch 3"] * 2
+    out = tmp_path / "out"
+    out.mkdir()
+    compare.run(compare.Config(resamples=50), inputs, out)
+    rows = {r["method"]: r for r in csv.DictReader((out / "summary.csv").open())}
+    assert float(rows["NeRF-RL comp.+image, epoch 3"]["final_success"]) == pytest.approx(0.3)
+    assert rows["NeRF-RL comp.+image, epoch 1"]["seeds"] == "0 1"
+    # one epoch only: the plain method name, as before
+    one = {k: v for k, v in inputs.items() if k.split(".")[1] in ("0", "2")}
+    assert {r.method for r in compare.load_runs(one)} == {"NeRF-RL comp.+image"}

@@ -11,7 +11,7 @@ from __future__ import annotations
 import csv
 import json
 import re
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
@@ -20,7 +20,7 @@ from nerfrl.errors import ConfigError, check_fields
 if TYPE_CHECKING:
     import numpy as np
 
-VERSION = 3  # 3: untrained / standardised encoder runs apart; IQM at the steps all methods ran
+VERSION = 4  # 4: one method frozen at several epochs: a curve per epoch
 INPUTS: dict[str, str] = {"runs": "ppo"}
 """A variable number of ppo artifacts, passed as inputs "runs.0", "runs.1", ..."""
 SUMMARY = ("confidence",)
@@ -75,6 +75,23 @@ def label(info: Any, encoder: Path | None) -> str:
     return name + (" (standardised)" if info.state is None and info.normalize else "")
 
 
+def frozen_epoch(encoder: Path | None) -> int | None:
+    """The pretraining epoch a run's encoder was frozen at (None for state runs)."""
+    from nerfrl.models.records import EncoderInfo
+
+    return None if encoder is None else EncoderInfo.read(encoder).checkpoint
+
+
+def by_epoch(labels: list[str], epochs: list[int | None]) -> list[str]:
+    """Where one method's runs use encoders frozen at different epochs (the reconstruction-
+    quality study), each epoch becomes its own method, named ", epoch N"; otherwise as given."""
+    seen: dict[str, set[int | None]] = {}
+    for name, epoch in zip(labels, epochs, strict=True):
+        seen.setdefault(name, set()).add(epoch)
+    return [f"{name}, epoch {epoch}" if len(seen[name]) > 1 else name
+            for name, epoch in zip(labels, epochs, strict=True)]  # fmt: skip
+
+
 def load_runs(inputs: dict[str, Path]) -> list[Run]:
     """Runs in the order of their slot index ("runs.0", "runs.1", ...; a lone "runs" too); the
     runs' own lineage ("runs.0.encoder", ...) is not read."""
@@ -84,18 +101,20 @@ def load_runs(inputs: dict[str, Path]) -> list[Run]:
 
     slots = {int(m.group(1) or 0): key for key in inputs
              if (m := re.fullmatch(r"runs(?:\.(\d+))?", key))}  # fmt: skip
-    runs = []
+    runs, labels, epochs = [], [], []
     for _, key in sorted(slots.items()):
         d = Path(inputs[key])
         info = PolicyInfo.read(d)
         curve = json.loads((d / "curve.json").read_text())
         encoder = inputs.get(f"{key}.encoder")
-        runs.append(Run(env_variant(info.config), label(info, encoder), int(info.config["seed"]),
+        labels.append(label(info, encoder))
+        epochs.append(frozen_epoch(encoder))
+        runs.append(Run(env_variant(info.config), "", int(info.config["seed"]),
                         np.array([p["step"] for p in curve], dtype=np.float64),
                         np.array([p["success_rate"] for p in curve], dtype=np.float64)))
     if not runs:
         raise ValueError("compare needs at least one ppo run")
-    return runs
+    return [replace(r, method=m) for r, m in zip(runs, by_epoch(labels, epochs), strict=True)]
 
 
 def align(runs: list[Run]) -> tuple[np.ndarray, np.ndarray]:
