@@ -176,8 +176,12 @@ def test_resume_after_kill_reuses_finished_and_recomputes_half_done(tmp_path: Pa
 
 
 @pytest.mark.slow
-def test_local_jobs_and_ray_executors_give_identical_artifacts(tmp_path: Path) -> None:
+def test_local_jobs_and_ray_executors_give_identical_artifacts(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
     pytest.importorskip("ray")
+    # Ray's workers run at nice 15; beside the other test process they would get almost no CPU
+    monkeypatch.setenv("RAY_worker_niceness", "0")
     path = _write(tmp_path, STATE_ONLY)
     ids = {}
     for name, args in {"serial": [], "jobs": ["--jobs", "2"], "ray": ["--executor", "ray"]}.items():
