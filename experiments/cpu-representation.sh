@@ -10,7 +10,6 @@ set -euo pipefail
 NERFRL=${NERFRL:-.venv/bin/nerfrl}
 # shellcheck source=experiments/study.sh
 . "$(dirname "$0")/study.sh"
-pin() { OMP_NUM_THREADS=1 taskset -c "$1" "${@:2}"; }
 for env in ${@:-door}; do
   study_inputs "$env"
   minutes=${MINUTES:-$minutes}

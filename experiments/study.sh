@@ -1,5 +1,8 @@
 # Sourced by the cpu-*.sh studies.
 
+# pin CORE CMD...: runs CMD on that core alone, one torch thread
+pin() { OMP_NUM_THREADS=1 taskset -c "$1" "${@:2}"; }
+
 # study_inputs ENV: sets data (the env's `--preset cpu` dataset, seed 0), other (1000 samples of
 # seed 1, which the probes also score) and minutes (the training budget: door 28, push, mug 45).
 study_inputs() {
@@ -18,8 +21,7 @@ run_lanes() {
   lane() {  # core $1 runs the queue's next run until the queue is empty
     while run=$(take) && [ -n "$run" ]; do
       # shellcheck disable=SC2086
-      OMP_NUM_THREADS=1 taskset -c "$1" $NERFRL ppo $run --preset cpu \
-        2> "/tmp/nerfrl-$name-$1-$SECONDS.log"
+      pin "$1" $NERFRL ppo $run --preset cpu 2> "/tmp/nerfrl-$name-$1-$SECONDS.log"
     done
   }
   lane 0 > "$queue.0" & lane 1 > "$queue.1" &

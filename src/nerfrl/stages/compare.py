@@ -11,7 +11,7 @@ from __future__ import annotations
 import csv
 import json
 import re
-from dataclasses import dataclass, replace
+from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
@@ -19,6 +19,8 @@ from nerfrl.errors import ConfigError, check_fields
 
 if TYPE_CHECKING:
     import numpy as np
+
+    from nerfrl.models.records import EncoderInfo
 
 VERSION = 4  # 4: one method frozen at several epochs: a curve per epoch
 INPUTS: dict[str, str] = {"runs": "ppo"}
@@ -63,23 +65,14 @@ def env_variant(config: dict[str, object]) -> str:
     return f"{config['env']}-single" if single else str(config["env"])
 
 
-def label(info: Any, encoder: Path | None) -> str:
+def label(info: Any, encoder: EncoderInfo | None) -> str:
     """A run's method as figures and tables name it: the paper's name, ", untrained" for an
     encoder frozen before any training (`pretrain --epochs 0`), " (standardised)" for latents
     standardised by the dataset statistics, so those runs never pool with the others."""
-    from nerfrl.models.records import EncoderInfo
-
     name = info.method
-    if encoder is not None and EncoderInfo.read(encoder).config.get("epochs") == 0:
+    if encoder is not None and encoder.config.get("epochs") == 0:
         name += ", untrained"
     return name + (" (standardised)" if info.state is None and info.normalize else "")
-
-
-def frozen_epoch(encoder: Path | None) -> int | None:
-    """The pretraining epoch a run's encoder was frozen at (None for state runs)."""
-    from nerfrl.models.records import EncoderInfo
-
-    return None if encoder is None else EncoderInfo.read(encoder).checkpoint
 
 
 def by_epoch(labels: list[str], epochs: list[int | None]) -> list[str]:
@@ -97,24 +90,25 @@ def load_runs(inputs: dict[str, Path]) -> list[Run]:
     runs' own lineage ("runs.0.encoder", ...) is not read."""
     import numpy as np
 
+    from nerfrl.models.records import EncoderInfo
     from nerfrl.rl.policy import PolicyInfo
 
     slots = {int(m.group(1) or 0): key for key in inputs
              if (m := re.fullmatch(r"runs(?:\.(\d+))?", key))}  # fmt: skip
-    runs, labels, epochs = [], [], []
+    runs = []  # (policy info, its encoder's info or None, curve)
     for _, key in sorted(slots.items()):
         d = Path(inputs[key])
-        info = PolicyInfo.read(d)
-        curve = json.loads((d / "curve.json").read_text())
         encoder = inputs.get(f"{key}.encoder")
-        labels.append(label(info, encoder))
-        epochs.append(frozen_epoch(encoder))
-        runs.append(Run(env_variant(info.config), "", int(info.config["seed"]),
-                        np.array([p["step"] for p in curve], dtype=np.float64),
-                        np.array([p["success_rate"] for p in curve], dtype=np.float64)))
+        runs.append((PolicyInfo.read(d), None if encoder is None else EncoderInfo.read(encoder),
+                     json.loads((d / "curve.json").read_text())))
     if not runs:
         raise ValueError("compare needs at least one ppo run")
-    return [replace(r, method=m) for r, m in zip(runs, by_epoch(labels, epochs), strict=True)]
+    names = by_epoch([label(info, enc) for info, enc, _ in runs],
+                     [None if enc is None else enc.checkpoint for _, enc, _ in runs])
+    return [Run(env_variant(info.config), name, int(info.config["seed"]),
+                np.array([p["step"] for p in curve], dtype=np.float64),
+                np.array([p["success_rate"] for p in curve], dtype=np.float64))
+            for (info, _, curve), name in zip(runs, names, strict=True)]
 
 
 def align(runs: list[Run]) -> tuple[np.ndarray, np.ndarray]:
