@@ -7,9 +7,9 @@ TORCH ?= torch==2.13.0
 STAMP := $(VENV)/.installed
 export MUJOCO_GL ?= egl
 export PYTHONUNBUFFERED := 1
-# Test processes (pytest-xdist, a test file each at a time), each on one torch thread
+# Test processes (pytest-xdist; tests/conftest.py groups and orders the tests), one torch thread each
 TEST_JOBS ?= 2
-PYTEST := OMP_NUM_THREADS=1 $(BIN)/python -m pytest -q -n $(TEST_JOBS) --dist loadfile
+PYTEST := OMP_NUM_THREADS=1 $(BIN)/python -m pytest -q -n $(TEST_JOBS) --dist loadgroup
 
 .PHONY: install test test-fast demo bench lint clean-venv
 

@@ -19,6 +19,16 @@ from nerfrl.stages.pretrain import Config
 PPO = ("--steps", "128", "--eval-every", "64", "--eval-episodes", "1", "--n-envs", "1")
 
 
+def pytest_collection_modifyitems(items: list[pytest.Item]) -> None:
+    """For `make test`'s two processes (pytest-xdist --dist loadgroup): the tests that read the
+    session's `chain` run in one process, which builds it once, and the slow tests start first,
+    so that no long test is left running alone at the end."""
+    for item in items:
+        if "chain" in getattr(item, "fixturenames", ()):
+            item.add_marker(pytest.mark.xdist_group("chain"))
+    items.sort(key=lambda item: item.get_closest_marker("slow") is None)
+
+
 def run_cli(store: Path, *args: str) -> tuple[int, str, str]:
     """(exit code, stdout, stderr) of one command."""
     o, e = io.StringIO(), io.StringIO()
@@ -50,7 +60,7 @@ def chain(tmp_path_factory: pytest.TempPathFactory) -> dict[str, str]:
     pre = cli(
         store, "pretrain", "--encoder", "image", "--decoder", "comp-nerf", "--data", data[:8],
         "--epochs", "1", "--rays", "16", "--samples", "8", "--device", "cpu",
-        "--report-geometry", "1",
+        "--report-geometry", "1", "--cnn", "convnet", "--pool", "flatten", "--enc-res", "0",
     )
     frozen = cli(store, "freeze", "--from", pre[:8], "--checkpoint", "last")
     rendered = cli(store, "render", pre[:8], "--sample", "0", "--no-orbit")
@@ -76,6 +86,11 @@ def data_dir(tmp_path_factory: pytest.TempPathFactory) -> Path:
 @pytest.fixture(scope="session")
 def dataset(data_dir: Path) -> Dataset:
     return load(data_dir)
+
+
+# The cpu preset's image backbone: at the tests' 16 px a tenth of ResNet-18's time (13 s -> 1 s
+# for 32 steps); tests about something else than the paper's CNN use it.
+CONVNET = {"cnn": "convnet", "pool": "flatten", "enc_res": 0}
 
 
 def tiny(**kw: object) -> Config:

@@ -17,7 +17,7 @@ from PIL import Image
 from nerfrl.cli import main
 from nerfrl.experiment import Experiment, expand
 from nerfrl.store import Store
-from tests.conftest import PPO, cli, cli_out, run_cli
+from tests.conftest import CONVNET, PPO, cli, cli_out, run_cli
 
 STAGES = ("collect", "pretrain", "freeze", "render", "ppo", "eval", "compare")
 
@@ -92,10 +92,10 @@ def test_demo_at_an_even_smaller_size_runs_end_to_end_and_then_reuses(tmp_path: 
     raw["seeds"], raw["preset"] = [0], "tiny"
     raw["methods"] = ["comp+image", "keypoints"]  # one learned and one state method
     raw["collect"] = {"n": 12, "res": 24}
-    raw["pretrain"] = {"epochs": 1, "rays": 16, "samples": 8}
-    raw["ppo"] = {"steps": 128, "eval_every": 64, "eval_episodes": 1, "n_envs": 1,
+    raw["pretrain"] = {"epochs": 1, "rays": 16, "samples": 8, **CONVNET}  # the demo's CNN
+    raw["ppo"] = {"steps": 64, "eval_every": 64, "eval_episodes": 1, "n_envs": 1,
                   "n_steps": 64, "batch_size": 32, "normalize": True,
-                  "keypoints": {"steps": 192}}  # fmt: skip
+                  "keypoints": {"steps": 128}}  # fmt: skip
     raw["eval"] = {"episodes": 2}
     raw["render"] = {"mesh": True, "mesh_res": 16, "geometry": 1, "orbit": False}
     lines = []
@@ -114,7 +114,7 @@ def test_demo_at_an_even_smaller_size_runs_end_to_end_and_then_reuses(tmp_path: 
     store.mkdir()
     o, e = io.StringIO(), io.StringIO()
     with redirect_stdout(o), redirect_stderr(e):
-        assert main(["--store", str(store), "run", str(path), "--jobs", "2"]) == 0, e.getvalue()
+        assert main(["--store", str(store), "run", str(path)]) == 0, e.getvalue()
     plan = expand(Experiment.load(path))
     s = Store(store)
     assert {n.id for n in plan.nodes} <= {a.id for a in s.artifacts()}

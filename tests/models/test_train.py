@@ -6,18 +6,19 @@ import torch
 
 from nerfrl.models import build_model, validate
 from nerfrl.models.data import Dataset, split, to_batch
-from tests.conftest import tiny
+from tests.conftest import CONVNET, tiny
 
 # NeRF rows see foreground rays only (colour and density are learnt within a few dozen steps);
-# contrastive rows need more than 3 moments per batch to have negatives to tell apart.
+# contrastive rows need more than 3 moments per batch to have negatives to tell apart. The
+# paper's ResNet-18 learns in the comp.+image row; the other image rows use the cheaper CNN.
 NERF = {"fg_fraction": 1.0, "dilate": 0, "rays": 32}
 ROWS = [
     ("field", "comp-nerf", 1e-3, NERF, 3),  # NeRF-RL comp.+field
     ("image", "comp-nerf", 1e-3, NERF, 3),  # NeRF-RL comp.+image
-    ("image", "global-nerf", 1e-3, NERF, 3),  # NeRF-RL global+image
-    ("image", "comp-conv", 3e-3, {}, 3),  # Conv. Autoencoder, c
-    ("image", "global-conv", 3e-3, {}, 3),  # Conv. Autoencoder, g
-    ("image", "curl", 3e-4, {}, 6),  # CURL
+    ("image", "global-nerf", 1e-3, {**NERF, **CONVNET}, 3),  # NeRF-RL global+image
+    ("image", "comp-conv", 3e-3, CONVNET, 3),  # Conv. Autoencoder, c
+    ("image", "global-conv", 3e-3, CONVNET, 3),  # Conv. Autoencoder, g
+    ("image", "curl", 3e-4, CONVNET, 6),  # CURL
     ("field", "multi-curl", 1e-3, {}, 6),  # Multi-CURL
 ]
 

@@ -11,7 +11,7 @@ import pytest
 import torch
 
 from nerfrl.stages import pretrain
-from tests.conftest import tiny
+from tests.conftest import CONVNET, tiny
 
 
 @pytest.fixture(scope="module", autouse=True)
@@ -51,7 +51,7 @@ def test_zero_epochs_keep_the_untrained_encoder(data_dir: Path, tmp_path: Path) 
 
 
 def test_report_every_adds_curve_points(data_dir: Path, tmp_path: Path) -> None:
-    cfg = tiny(encoder="image", epochs=2, checkpoints=(2,), report_every=1, batch=2)
+    cfg = tiny(encoder="image", epochs=2, checkpoints=(2,), report_every=1, batch=2, **CONVNET)
     metrics = pretrain.run(cfg, {"data": data_dir}, tmp_path)
     rows = json.loads((tmp_path / "report.json").read_text())
     assert [r["step"] for r in rows] == list(range(metrics["steps"] + 1))
