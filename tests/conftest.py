@@ -17,6 +17,11 @@ from nerfrl.models.data import Dataset, load, write_synthetic
 from nerfrl.stages.pretrain import Config
 
 PPO = ("--steps", "128", "--eval-every", "64", "--eval-episodes", "1", "--n-envs", "1")
+# The cpu preset's image backbone: at the tests' 16 px a tenth of ResNet-18's time (13 s -> 1 s
+# for 32 steps); tests about something else than the paper's CNN use it (as config fields and
+# as `pretrain` flags).
+CONVNET = {"cnn": "convnet", "pool": "flatten", "enc_res": 0}
+CONVNET_FLAGS = tuple(x for k, v in CONVNET.items() for x in (f"--{k.replace('_', '-')}", str(v)))
 
 
 def pytest_collection_modifyitems(items: list[pytest.Item]) -> None:
@@ -60,7 +65,7 @@ def chain(tmp_path_factory: pytest.TempPathFactory) -> dict[str, str]:
     pre = cli(
         store, "pretrain", "--encoder", "image", "--decoder", "comp-nerf", "--data", data[:8],
         "--epochs", "1", "--rays", "16", "--samples", "8", "--device", "cpu",
-        "--report-geometry", "1", "--cnn", "convnet", "--pool", "flatten", "--enc-res", "0",
+        "--report-geometry", "1", *CONVNET_FLAGS,
     )
     frozen = cli(store, "freeze", "--from", pre[:8], "--checkpoint", "last")
     rendered = cli(store, "render", pre[:8], "--sample", "0", "--no-orbit")
@@ -86,11 +91,6 @@ def data_dir(tmp_path_factory: pytest.TempPathFactory) -> Path:
 @pytest.fixture(scope="session")
 def dataset(data_dir: Path) -> Dataset:
     return load(data_dir)
-
-
-# The cpu preset's image backbone: at the tests' 16 px a tenth of ResNet-18's time (13 s -> 1 s
-# for 32 steps); tests about something else than the paper's CNN use it.
-CONVNET = {"cnn": "convnet", "pool": "flatten", "enc_res": 0}
 
 
 def tiny(**kw: object) -> Config:

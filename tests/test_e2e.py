@@ -17,7 +17,7 @@ from PIL import Image
 from nerfrl.cli import main
 from nerfrl.experiment import Experiment, expand
 from nerfrl.store import Store
-from tests.conftest import CONVNET, PPO, cli, cli_out, run_cli
+from tests.conftest import CONVNET, CONVNET_FLAGS, PPO, cli, cli_out, run_cli
 
 STAGES = ("collect", "pretrain", "freeze", "render", "ppo", "eval", "compare")
 
@@ -161,7 +161,7 @@ def test_non_square_images_end_to_end(tmp_path: Path) -> None:
     s = Store(store)
     assert s.find("collect", data).manifest["params"]["res"] == [24, 32]
     pre = cli(store, "pretrain", "--data", data[:8], "--epochs", "1", "--rays", "16",
-              "--samples", "8", "--enc-res", "0", "--cnn", "convnet", "--pool", "flatten")
+              "--samples", "8", *CONVNET_FLAGS)
     frozen = cli(store, "freeze", "--from", pre[:8], "--checkpoint", "last")
     assert json.loads((s.find("freeze", frozen).path / "encoder.json").read_text())["spec"][
         "res"] == [24, 32]
