@@ -119,10 +119,11 @@ PRESETS: dict[str, dict[str, object]] = {
             # a scene with the learning rate decayed to a tenth (README)
             "door": {"field": "triplane", "width": 64, "rays": 128, "lr_final": 0.1},
             "push": {"epochs": 4, "checkpoints": (1, 2, 4)},
-            # mug: the door's tri-plane field and learning-rate decay, 1.3x the MLP field's
-            # steps a minute: +5.5 dB in 45 minutes of one core against its +4.75 (README)
+            # mug: the door's tri-plane field and learning-rate decay (+5.5 dB in 45 minutes of
+            # one core against the MLP field's +4.75), the mug read in the frame its latent
+            # names (+6.1; README)
             "mug": {"field": "triplane", "width": 64, "lr_final": 0.1, "epochs": 16,
-                    "checkpoints": (4, 8, 16)}},
+                    "checkpoints": (4, 8, 16), "pose": True}},
     # the defaults are the paper's; this adds what only the authors' code says
     "paper": {"pool": "flatten", "enc_res": 0, "hidden": 128, "width": 300, "depth": 3,
               "freqs": 0, "embed": 64, "sigma_bias": 0.0, "rgb_bias": 0.0,
