@@ -278,9 +278,25 @@ def test_posed_field_reads_points_in_the_frame_its_latent_names(field: str) -> N
         posed.head.bias.copy_(torch.tensor([0.2, -0.1, 0.05, 0, 1, 0, -1, 0, 0]))
     sigma, rgb = posed(x, z)
     rot = torch.tensor([[0.0, -1, 0], [1, 0, 0], [0, 0, 1]])
-    local = (x * aspect - torch.tensor([0.2, -0.1, 0.05])) @ rot  # R^T (x - t), row vectors
+    local = (x * aspect - torch.tensor([0.2, -0.1, 0.05])) @ rot / aspect  # A^-1 R^T (x - t)
     want_sigma, want_rgb = inner(local[:, None].expand(1, 2, 7, 3), z)
     assert sigma.shape == (1, 2, 7) and rgb.shape == (1, 2, 7, 3)
+    assert torch.allclose(sigma, want_sigma, atol=1e-5) and torch.allclose(rgb, want_rgb, atol=1e-5)
+
+
+def test_posed_field_at_the_identity_pose_is_its_inner_field_over_the_whole_box() -> None:
+    """A box that is not a cube: at the identity pose the tri-plane must read the same points as
+    without the pose, its whole grid, not a middle band of its short axes."""
+    torch.manual_seed(0)
+    cfg = nerf_config(field="triplane", plane_res=8, plane_channels=4, width=16, depth=2)
+    inner = FIELD_CLASSES["triplane"](8, cfg)
+    posed = PosedField(inner, 8, torch.tensor([1.0, 0.49, 0.49]))  # door's workspace
+    with torch.no_grad():
+        posed.head.weight.zero_()
+    z = torch.randn(1, 2, 8)
+    x = torch.rand(1, 7, 3) * 2 - 1
+    sigma, rgb = posed(x, z)
+    want_sigma, want_rgb = inner(x[:, None].expand(1, 2, 7, 3), z)
     assert torch.allclose(sigma, want_sigma, atol=1e-5) and torch.allclose(rgb, want_rgb, atol=1e-5)
 
 

@@ -12,9 +12,9 @@ from pathlib import Path
 from nerfrl.errors import check_fields
 from nerfrl.names import BALANCES, CONDITIONS, FIELDS, LOADERS, MERGES
 
-# 8: --merge; 7: --keypoints, --loss-views, --lr-final; 6: --pose; 5: --field; 4: error shares,
-# --report-geometry; 3: the report
-VERSION = 8
+# 9: --pose stretches the object's frame over the whole box; 8: --merge; 7: --keypoints,
+# --loss-views, --lr-final; 6: --pose; 5: --field; 4: error shares, --report-geometry; 3: the report
+VERSION = 9
 INPUTS: dict[str, str] = {"data": "collect"}
 SUMMARY: tuple[str, ...] = ("encoder", "decoder", "epochs", "rays", "samples")
 
@@ -117,7 +117,9 @@ PRESETS: dict[str, dict[str, object]] = {
             # README's runs, which stop at --minutes 28 (door) and 45 (push, mug)
             # door: the tri-plane field, +0.4 dB over the MLP field at 28 minutes, and 128 rays
             # a scene with the learning rate decayed to a tenth (README)
-            "door": {"field": "triplane", "width": 64, "rays": 128, "lr_final": 0.1},
+            # door: the door read in the frame its latent names too (+0.1 dB at equal steps from
+            # step 1800, the end-effector a sharp sphere where it is; README)
+            "door": {"field": "triplane", "width": 64, "rays": 128, "lr_final": 0.1, "pose": True},
             "push": {"epochs": 4, "checkpoints": (1, 2, 4)},
             # mug: the door's tri-plane field and learning-rate decay (+5.5 dB in 45 minutes of
             # one core against the MLP field's +4.75), the mug read in the frame its latent

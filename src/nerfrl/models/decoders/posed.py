@@ -25,8 +25,10 @@ def rotation_6d(r: Tensor) -> Tensor:
 
 class PosedField(nn.Module):
     """Wraps a field f(x, z): z -> (t, R) by a linear head (identity pose at initialisation),
-    then f(R^T (x_iso - t), z) per object. x_iso is x in the box's frame scaled by its largest
-    half-extent, so the rotation is rigid in the world even for a box that is not a cube."""
+    then f(A^-1 R^T (x_iso - t), z) per object. x_iso is x in the box's frame scaled by its
+    largest half-extent, so the rotation is rigid in the world even for a box that is not a cube;
+    A (the box's half-extents over the largest) stretches the object's frame back to [-1, 1] on
+    every axis, so at the identity pose a tri-plane reads its whole grid, not the middle part."""
 
     def __init__(self, inner: nn.Module, latent: int, aspect: Tensor) -> None:
         super().__init__()
@@ -47,4 +49,4 @@ class PosedField(nn.Module):
         t, rot = self.pose(z)
         iso = (x * self.aspect)[:, None]  # [B, 1, P, 3]
         local = torch.einsum("bmpi,bmij->bmpj", iso - t[:, :, None], rot)  # R^T (x - t)
-        return self.inner(local, z)
+        return self.inner(local / self.aspect, z)
