@@ -84,7 +84,7 @@ def test_stage_modules_do_not_import_torch_at_import_time() -> None:
             "print('torch' in sys.modules)")  # fmt: skip
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
     assert out.stdout.strip() == "False"
-    assert pretrain.INPUTS == {"data": "collect"} and pretrain.VERSION == 8
+    assert pretrain.INPUTS == {"data": "collect"} and pretrain.VERSION == 9
     assert set(pretrain.PRESETS) == {"tiny", "cpu", "paper"}
     assert all(hasattr(pretrain.Config, k) for k in pretrain.SUMMARY)
 
@@ -101,3 +101,17 @@ def test_version_2_artifacts_still_load(data_dir: Path, tmp_path: Path) -> None:
     assert epoch == 1 and model.decoder.field.lat.out_features == cfg["width"]
     assert type(model.encoder.cnn).__name__ == "ResNet18" and model.encoder.pool == "mean"
     assert model.encoder.merge == "mean"
+
+
+def test_posed_artifacts_before_version_9_load_with_the_frame_they_trained_in(
+    data_dir: Path, tmp_path: Path
+) -> None:
+    """A posed config.json without `pose_frame` (version 6-8) reads its frame as it was trained."""
+    from nerfrl.models.train import load_checkpoint
+
+    pretrain.run(tiny(encoder="image", epochs=1, pose=True), {"data": data_dir}, tmp_path)
+    assert load_checkpoint(tmp_path, "last")[0].decoder.field.stretch
+    cfg = json.loads((tmp_path / "config.json").read_text())
+    assert cfg.pop("pose_frame") == "box"
+    (tmp_path / "config.json").write_text(json.dumps(cfg))
+    assert not load_checkpoint(tmp_path, "last")[0].decoder.field.stretch

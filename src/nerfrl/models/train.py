@@ -32,6 +32,7 @@ OLDER_DEFAULTS: dict[str, Any] = {
     "pose": False,  # version 6
     "loss_views": 1, "keypoints": 0, "lr_final": 1.0,  # version 7
     "merge": "mean",  # version 8
+    "pose_frame": "iso",  # version 9
 }  # fmt: skip
 
 

@@ -10,9 +10,9 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from nerfrl.errors import check_fields
-from nerfrl.names import BALANCES, CONDITIONS, FIELDS, LOADERS, MERGES
+from nerfrl.names import BALANCES, CONDITIONS, FIELDS, LOADERS, MERGES, POSE_FRAMES
 
-# 9: --pose stretches the object's frame over the whole box; 8: --merge; 7: --keypoints,
+# 9: --pose-frame box; 8: --merge; 7: --keypoints,
 # --loss-views, --lr-final; 6: --pose; 5: --field; 4: error shares, --report-geometry; 3: the report
 VERSION = 9
 INPUTS: dict[str, str] = {"data": "collect"}
@@ -40,6 +40,7 @@ class Config:
     plane_res: int = 32  # triplane: each plane's side in cells (a power of two)
     plane_channels: int = 16  # triplane: feature channels per plane
     pose: bool = False  # each object's latent places its field: points read in a rigid frame of z
+    pose_frame: str = "box"  # pose: the frame over the whole box | iso (largest half-extent only)
     width: int = 256  # NeRF MLP width (triplane: its point MLP's)
     depth: int = 8  # NeRF MLP layers (mlp field)
     freqs: int = 6  # positional-encoding frequencies (0: x itself, the authors' field)
@@ -90,7 +91,7 @@ class Config:
             fraction=("fg_fraction", "val_fraction", "ema"),
             choices={"cnn": ("resnet18", "convnet"), "pool": ("mean", "flatten"),
                      "condition": CONDITIONS, "balance": BALANCES, "merge": MERGES, "field": FIELDS,
-                     "plane_res": (8, 16, 32, 64, 128),
+                     "pose_frame": POSE_FRAMES, "plane_res": (8, 16, 32, 64, 128),
                      "loader": LOADERS},
         )  # fmt: skip
         validate(self.encoder, self.decoder, self.norm)

@@ -29,6 +29,7 @@ class FieldConfig(Protocol):
     rgb_bias: float
     embed: int
     pose: bool
+    pose_frame: str
 
 
 class NerfConfig(FieldConfig, Protocol):
@@ -171,7 +172,8 @@ class NerfDecoder(nn.Module):
         self.field = FIELD_CLASSES[cfg.field](latent, cfg)
         if cfg.pose:
             half = 0.5 * (ws[1] - ws[0])
-            self.field = PosedField(self.field, latent, half / half.max())
+            self.field = PosedField(self.field, latent, half / half.max(),
+                                    stretch=cfg.pose_frame == "box")
 
     def query(self, points: Tensor, z: Tensor) -> tuple[Tensor, Tensor]:
         """points [B, R, S, 3] world; z [B, m, k] -> sigma [B, m, R, S], rgb [B, m, R, S, 3]."""
