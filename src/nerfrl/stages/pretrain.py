@@ -12,8 +12,8 @@ from pathlib import Path
 from nerfrl.errors import check_fields
 from nerfrl.names import BALANCES, CONDITIONS, FIELDS, LOADERS, MERGES, POSE_FRAMES
 
-# 9: --pose-frame box; 8: --merge; 7: --keypoints,
-# --loss-views, --lr-final; 6: --pose; 5: --field; 4: error shares, --report-geometry; 3: the report
+# 9: --pose-frame box; 8: --merge; 7: --keypoints, --loss-views, --lr-final; 6: --pose;
+# 5: --field; 4: error shares, --report-geometry; 3: the report
 VERSION = 9
 INPUTS: dict[str, str] = {"data": "collect"}
 SUMMARY: tuple[str, ...] = ("encoder", "decoder", "epochs", "rays", "samples")
@@ -124,7 +124,7 @@ PRESETS: dict[str, dict[str, object]] = {
             "push": {"epochs": 4, "checkpoints": (1, 2, 4)},
             # mug: the door's tri-plane field and learning-rate decay (+5.5 dB in 45 minutes of
             # one core against the MLP field's +4.75), the mug read in the frame its latent
-            # names (+6.1; README)
+            # names (+6.1 and +6.7 on two days; README)
             "mug": {"field": "triplane", "width": 64, "lr_final": 0.1, "epochs": 16,
                     "checkpoints": (4, 8, 16), "pose": True}},
     # the defaults are the paper's; this adds what only the authors' code says
