@@ -74,6 +74,20 @@ def test_plan_shares_dataset_and_encoders_and_ids_are_stable() -> None:
     assert by_stage["collect"][0].cfg.perturbed_views
 
 
+def test_pretrain_nodes_get_the_presets_per_env_entries() -> None:
+    """An experiment's encoder is the one `nerfrl pretrain --preset cpu` builds on that env's
+    data (door: the posed tri-plane), not the preset's base entry."""
+    from nerfrl import stages
+
+    exp = Experiment.from_dict({"name": "envs", "preset": "cpu", "envs": ["door", "push"],
+                                "methods": ["comp+image"], "seeds": [0]})  # fmt: skip
+    pre = {n.label.split()[0]: n.cfg for n in expand(exp).nodes if n.stage == "pretrain"}
+    want = stages.load("pretrain").make_config("cpu", env="door", encoder="image",
+                                               decoder="comp-nerf")  # fmt: skip
+    assert pre["door"] == want and pre["door"].pose and pre["door"].field == "triplane"
+    assert not pre["push"].pose and pre["push"].epochs == 4
+
+
 def test_changing_one_budget_changes_only_downstream_ids() -> None:
     raw = tomllib.loads((ROOT / "experiments" / "demo.toml").read_text())
     a = {n.label: n.id for n in expand(Experiment.from_dict(raw)).nodes}

@@ -152,8 +152,9 @@ def expand(exp: Experiment) -> Plan:
             views, res = data.cfg.views, data.cfg.res
             for m in learned:
                 encoder, decoder = METHODS[m].encoder, METHODS[m].decoder
-                pre = add("pretrain", f"{env} {m}", {"data": data}, method=m, encoder=encoder,
-                          decoder=decoder)  # fmt: skip
+                # env: the preset's per-env entries, as `nerfrl pretrain` applies them
+                pre = add("pretrain", f"{env} {m}", {"data": data}, env=env, method=m,
+                          encoder=encoder, decoder=decoder)  # fmt: skip
                 for ckpt in exp.checkpoints:
                     frz = add("freeze", f"{env} {m} @{ckpt}", {"pretrain": pre}, method=m,
                               checkpoint=ckpt)  # fmt: skip
