@@ -125,7 +125,7 @@ DeviceOpt = Annotated[str, typer.Option(help="auto, cpu or cuda.")]
 @app.command()
 @with_config_flags(stage_config("collect"), skip=("env", "res"))
 def collect(
-    env: Annotated[str, typer.Argument(help="Environment: mug, push or door.")],
+    env: Annotated[str, typer.Argument(help="Environment: mug, push, door or door-parts.")],
     res: Annotated[
         str | None, typer.Option(help="Image side (64) or height x width (150x200).")
     ] = None,
@@ -219,7 +219,7 @@ def ppo(
         str | None,
         typer.Option("--state", help="keypoints, pose or random instead of an encoder."),
     ] = None,
-    env: Annotated[str | None, typer.Option(help="mug, push or door.")] = None,
+    env: Annotated[str | None, typer.Option(help="mug, push, door or door-parts.")] = None,
     single_shape: Annotated[
         bool, typer.Option(help="State runs: the single-shape env (encoder runs: from its data).")
     ] = False,

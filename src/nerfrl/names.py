@@ -6,7 +6,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-ENV_NAMES: tuple[str, ...] = ("mug", "push", "door")
+ENV_NAMES: tuple[str, ...] = ("mug", "push", "door", "door-parts")
 """== nerfrl.envs.ENVS keys (a test holds them equal)."""
 LOADERS: tuple[str, ...] = ("auto", "memory", "stream")
 """How a dataset is read for training (models.data.load)."""

@@ -24,9 +24,10 @@ def _project(cameras: np.ndarray, pts: np.ndarray) -> tuple[np.ndarray, np.ndarr
 def test_registry_matches_contract() -> None:
     from nerfrl.stages.collect import ENV_NAMES
 
-    assert sorted(ENV_NAMES) == NAMES == ["door", "mug", "push"]
+    assert sorted(ENV_NAMES) == NAMES == ["door", "door-parts", "mug", "push"]
     assert {n: ENVS[n].objects for n in NAMES} == {
-        "door": ("door", "pusher"), "mug": ("mug", "hook"), "push": ("box", "pusher")}
+        "door": ("door", "pusher"), "door-parts": ("door", "handle", "pusher"),
+        "mug": ("mug", "hook"), "push": ("box", "pusher")}
     for name, gid in GYM_IDS.items():
         env = gym.make(gid, res=16)
         assert isinstance(env.unwrapped, ENVS[name])

@@ -44,3 +44,25 @@ def test_pushing_the_handle_opens_the_door() -> None:
     kp = env._keypoints()
     np.testing.assert_allclose(kp[0], [env.opening, FACE_Y - 0.04, 0.13], atol=1e-6)
     np.testing.assert_allclose(kp[4], env.data.mocap_pos[0])
+
+
+def test_door_parts_splits_the_door_mask_into_panel_and_handle() -> None:
+    """door-parts is door with the handle an object of its own: the same episode gives the same
+    images, state and keypoints, and its panel and handle masks are a partition of door's door
+    mask, through a push that moves the handle with the door."""
+    door, parts = make("door", res=32, views=2), make("door-parts", res=32, views=2)
+    a, _ = door.reset(seed=3)
+    b, _ = parts.reset(seed=3)
+    action = np.array([1.0, 0.5, 0.0], np.float32)
+    for _ in range(6):
+        for key in ("images", "state", "keypoints"):
+            np.testing.assert_array_equal(a[key], b[key])
+        panel, handle = b["masks"][:, 0], b["masks"][:, 1]
+        assert handle.any() and not (panel & handle).any()
+        np.testing.assert_array_equal(panel | handle, a["masks"][:, 0])
+        np.testing.assert_array_equal(b["masks"][:, 2], a["masks"][:, 1])
+        a, *_ = door.step(action)
+        b, *_ = parts.step(action)
+    targets = parts.probe_targets(b["state"][None], b["keypoints"][None])
+    assert {k: sorted(v) for k, v in targets.items()} == {
+        "door": ["opening"], "handle": ["x", "y", "z"], "pusher": ["x", "y", "z"]}

@@ -9,6 +9,7 @@ os.environ.setdefault("MUJOCO_GL", "egl")
 import gymnasium as gym  # noqa: E402
 
 from nerfrl.envs.door import DoorEnv  # noqa: E402
+from nerfrl.envs.door_parts import DoorPartsEnv  # noqa: E402
 from nerfrl.envs.mug import MugEnv  # noqa: E402
 from nerfrl.envs.push import PushEnv  # noqa: E402
 from nerfrl.envs.scene import NerfrlEnv  # noqa: E402
@@ -17,11 +18,13 @@ ENVS: dict[str, type[NerfrlEnv]] = {
     "mug": MugEnv,
     "push": PushEnv,
     "door": DoorEnv,
+    "door-parts": DoorPartsEnv,
 }
 GYM_IDS: dict[str, str] = {
     "mug": "nerfrl/Mug-v0",
     "push": "nerfrl/Push-v0",
     "door": "nerfrl/Door-v0",
+    "door-parts": "nerfrl/DoorParts-v0",
 }
 
 

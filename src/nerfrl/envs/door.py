@@ -47,6 +47,10 @@ class DoorEnv(NerfrlEnv):
 
     def _body_xml(self, shape: np.ndarray) -> str:
         hx, hz, hw, hh, hd = shape
+        handle = (f'<geom name="handle" type="box" size="{hw / 2:.6g} {hd / 2:.6g} {hh / 2:.6g}" '
+                  f'pos="{hx:.6g} {FACE_Y - hd / 2:.6g} {hz:.6g}" rgba=".15 .3 .9 1" {STIFF}/>')
+        if "handle" in self.objects:  # an object of its own: a body welded to the door
+            handle = f'<body name="handle">{handle}</body>'
         return f"""
 <geom name="floor" type="plane" size="1 1 0.1" rgba=".55 .55 .6 1" contype="1" conaffinity="1"/>
 <body name="door" pos="0 0 0">
@@ -54,9 +58,7 @@ class DoorEnv(NerfrlEnv):
          damping="4" frictionloss="1"/>
   <geom name="panel" type="box" size="{_f(DOOR_HALF)}" pos="0 0 {DOOR_Z}" rgba=".95 .8 .15 1"
         {STIFF}/>
-  <geom name="handle" type="box" size="{hw / 2:.6g} {hd / 2:.6g} {hh / 2:.6g}"
-        pos="{hx:.6g} {FACE_Y - hd / 2:.6g} {hz:.6g}" rgba=".15 .3 .9 1"
-        {STIFF}/>
+  {handle}
 </body>
 <body name="pusher" mocap="true" pos="0 -0.2 0.1">
   <geom name="pusher" type="sphere" size="{PUSHER_R}" rgba=".9 .1 .1 1" {STIFF}/>

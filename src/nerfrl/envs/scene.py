@@ -202,16 +202,16 @@ class NerfrlEnv(gym.Env, metaclass=abc.ABCMeta):
                                        self.width)
 
     def _geom_objects(self) -> np.ndarray:
-        """Object index per geom: the object whose name the geom's top-level body carries."""
+        """Object index per geom: the object named by the geom's nearest body (itself or an
+        ancestor) that carries an object's name, so a part can be an object inside another."""
         m = self.model
         body_obj = np.full(m.nbody, -1, np.int64)
         for b in range(1, m.nbody):
-            root = b
-            while m.body_parentid[root] != 0:
-                root = m.body_parentid[root]
-            name = m.body(root).name
-            if name in self.objects:
-                body_obj[b] = self.objects.index(name)
+            node = b
+            while node != 0 and m.body(node).name not in self.objects:
+                node = m.body_parentid[node]
+            if node != 0:
+                body_obj[b] = self.objects.index(m.body(node).name)
         return body_obj[m.geom_bodyid]
 
     def geoms_of(self, obj: str) -> np.ndarray:
