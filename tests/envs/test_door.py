@@ -51,9 +51,12 @@ def test_door_parts_splits_the_door_mask_into_panel_and_handle() -> None:
     images, state and keypoints, and its panel and handle masks are a partition of door's door
     mask, through a push that moves the handle with the door."""
     door, parts = make("door", res=32, views=2), make("door-parts", res=32, views=2)
-    a, _ = door.reset(seed=3)
-    b, _ = parts.reset(seed=3)
-    action = np.array([1.0, 0.5, 0.0], np.float32)
+    for env in (door, parts):  # the end-effector left of the handle, level with it
+        env.reset(seed=3)
+        env.build(np.array([0.0, 0.13, 0.03, 0.06, 0.04]))
+        env.set_config(0.0, np.array([-0.06, FACE_Y - 0.02, 0.13]))
+    a, b = door._obs(), parts._obs()
+    action = np.array([1.0, 0.0, 0.0], np.float32)
     for _ in range(6):
         for key in ("images", "state", "keypoints"):
             np.testing.assert_array_equal(a[key], b[key])
@@ -63,6 +66,7 @@ def test_door_parts_splits_the_door_mask_into_panel_and_handle() -> None:
         np.testing.assert_array_equal(b["masks"][:, 2], a["masks"][:, 1])
         a, *_ = door.step(action)
         b, *_ = parts.step(action)
+    assert parts.opening > 0.02  # the push moved the door, and the handle with it
     targets = parts.probe_targets(b["state"][None], b["keypoints"][None])
     assert {k: sorted(v) for k, v in targets.items()} == {
         "door": ["opening"], "handle": ["x", "y", "z"], "pusher": ["x", "y", "z"]}
