@@ -19,8 +19,9 @@ class DoorPartsEnv(DoorEnv):
 
     @staticmethod
     def probe_targets(state: np.ndarray, keypoints: np.ndarray) -> dict[str, dict[str, np.ndarray]]:
-        """The door its opening, the handle its front face's centre, the pusher its position."""
-        handle = keypoints[:, 0]
-        return {"door": {"opening": state[:, 3]},
-                "handle": {"x": handle[:, 0], "y": handle[:, 1], "z": handle[:, 2]},
-                "pusher": {"x": state[:, 0], "y": state[:, 1], "z": state[:, 2]}}
+        """door's targets, the handle's moved from the door's latent to its own."""
+        targets = DoorEnv.probe_targets(state, keypoints)
+        door = targets["door"]
+        return {"door": {"opening": door["opening"]},
+                "handle": {axis: door[f"handle_{axis}"] for axis in "xyz"},
+                "pusher": targets["pusher"]}

@@ -60,16 +60,16 @@ class Config:
 # Paper sizes: 10,000 mug and 50,000 door configurations (App. D); the pushing data set of the
 # compositional-NeRF preprint is not sized in the paper, 50,000 like door.
 PRESETS: dict[str, dict[str, dict[str, Any]]] = {
-    "tiny": {"mug": {"n": 32}, "push": {"n": 32}, "door": {"n": 32}, "door-parts": {"n": 32}},
+    "tiny": {"mug": {"n": 32}, "push": {"n": 32}, "door": {"n": 32}},
     # what the `cpu` pretrain preset sees in its 30-45 minutes (~2 epochs), with room to hold
     # out a few hundred episodes for the representation report
-    "cpu": {"mug": {"n": 4000}, "push": {"n": 8000}, "door": {"n": 8000},
-            "door-parts": {"n": 8000}},
+    "cpu": {"mug": {"n": 4000}, "push": {"n": 8000}, "door": {"n": 8000}},
     # the authors' renders: 180 x 180 (mug), 150 x 200 (push, door)
     "paper": {"mug": {"n": 10000, "res": 180}, "push": {"n": 50000, "res": (150, 200)},
-              "door": {"n": 50000, "res": (150, 200)},
-              "door-parts": {"n": 50000, "res": (150, 200)}},
+              "door": {"n": 50000, "res": (150, 200)}},
 }
+for _sizes in PRESETS.values():  # door-parts is door's scene with one more object
+    _sizes["door-parts"] = _sizes["door"]
 
 
 Job = tuple[dict[str, Any], int, int]  # (config as a dict, shard index, samples)

@@ -97,11 +97,6 @@ class Config:
         validate(self.encoder, self.decoder, self.norm)
 
 
-# door (door-parts: the same scene): the tri-plane field, +0.4 dB over the MLP field at 28
-# minutes, 128 rays a scene with the learning rate decayed to a tenth, the door read in the frame
-# its latent names (+0.1 dB at equal steps from step 1800, the end-effector a sharp sphere; README)
-_DOOR_CPU = {"field": "triplane", "width": 64, "rays": 128, "lr_final": 0.1, "pose": True}
-
 # tiny: a smoke test in minutes. cpu: what learns fastest on a 2-core CPU, measured (README,
 # "Making NeRF supervision learn"): a strided CNN on the full-resolution masked views with its
 # map flattened, the views concatenated (not averaged), GroupNorm, z in every layer of a small
@@ -121,7 +116,11 @@ PRESETS: dict[str, dict[str, object]] = {
             "checkpoints": (1, 2, 4, 6),
             # for collect's cpu sizes (door, push: 8000; mug: 4000) these epochs outlast the
             # README's runs, which stop at --minutes 28 (door) and 45 (push, mug)
-            "door": _DOOR_CPU, "door-parts": _DOOR_CPU,
+            # door: the tri-plane field, +0.4 dB over the MLP field at 28 minutes, and 128 rays
+            # a scene with the learning rate decayed to a tenth (README)
+            # door: the door read in the frame its latent names too (+0.1 dB at equal steps from
+            # step 1800, the end-effector a sharp sphere where it is; README)
+            "door": {"field": "triplane", "width": 64, "rays": 128, "lr_final": 0.1, "pose": True},
             "push": {"epochs": 4, "checkpoints": (1, 2, 4)},
             # mug: the door's tri-plane field and learning-rate decay (+5.5 dB in 45 minutes of
             # one core against the MLP field's +4.75), the mug read in the frame its latent
@@ -132,9 +131,11 @@ PRESETS: dict[str, dict[str, object]] = {
     "paper": {"pool": "flatten", "enc_res": 0, "hidden": 128, "width": 300, "depth": 3,
               "freqs": 0, "embed": 64, "sigma_bias": 0.0, "rgb_bias": 0.0,
               # the authors' 29 px at 180 px, at the resolution the paper collect renders
-              "mug": {"dilate": 29}, "push": {"dilate": 24}, "door": {"dilate": 24},
-              "door-parts": {"dilate": 24}},
+              "mug": {"dilate": 29}, "push": {"dilate": 24}, "door": {"dilate": 24}},
 }  # fmt: skip
+for _entries in PRESETS.values():  # door-parts is door's scene with one more object
+    if "door" in _entries:
+        _entries["door-parts"] = _entries["door"]
 
 
 def run(cfg: Config, inputs: dict[str, Path], out_dir: Path) -> dict:
