@@ -89,6 +89,21 @@ def test_stage_modules_do_not_import_torch_at_import_time() -> None:
     assert all(hasattr(pretrain.Config, k) for k in pretrain.SUMMARY)
 
 
+def test_door_parts_presets_are_doors_but_for_the_cpu_batch() -> None:
+    """door-parts is door's scene with the handle split off: every preset trains it as door's,
+    except that `cpu` takes 8 scenes a step (three objects' steps cost 1.5x two's)."""
+    from dataclasses import replace
+
+    from nerfrl.stages import load
+
+    stage = load("pretrain")
+    for preset in ("tiny", "paper"):
+        assert stage.make_config(preset, env="door-parts") == stage.make_config(preset, env="door")
+    door, parts = stage.make_config("cpu", env="door"), stage.make_config("cpu", env="door-parts")
+    assert (door.batch, parts.batch) == (12, 8) and parts == replace(door, batch=8)
+    assert parts.field == "triplane" and parts.pose
+
+
 def test_version_2_artifacts_still_load(data_dir: Path, tmp_path: Path) -> None:
     """A config.json written before the model options of version 3 loads as the model it was."""
     from nerfrl.models.train import OLDER_DEFAULTS, load_checkpoint

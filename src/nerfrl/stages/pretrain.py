@@ -136,6 +136,9 @@ PRESETS: dict[str, dict[str, object]] = {
 for _entries in PRESETS.values():  # door-parts is door's scene with one more object
     if "door" in _entries:
         _entries["door-parts"] = _entries["door"]
+# door-parts: 8 scenes a step, not 12 (1.7x the steps a minute on one core here; +8.5 dB in 28
+# minutes where 12 scenes made +3.4 on the same seed; README)
+PRESETS["cpu"]["door-parts"] = {**PRESETS["cpu"]["door"], "batch": 8}
 
 
 def run(cfg: Config, inputs: dict[str, Path], out_dir: Path) -> dict:
