@@ -70,3 +70,24 @@ def test_door_parts_splits_the_door_mask_into_panel_and_handle() -> None:
     targets = parts.probe_targets(b["state"][None], b["keypoints"][None])
     assert {k: sorted(v) for k, v in targets.items()} == {
         "door": ["opening"], "handle": ["x", "y", "z"], "pusher": ["x", "y", "z"]}
+
+
+def test_the_box_holds_every_object_and_ends_just_behind_the_panel() -> None:
+    """The cameras see the door from the front only: the box must contain every object and end a
+    few millimetres behind the panel, where nothing can be seen."""
+    from nerfrl.envs.geometry import object_geometry
+
+    for name in ("door", "door-parts"):
+        env = make(name, res=32)
+        lo, hi = (np.array(w) for w in env.workspace)
+        rng = np.random.default_rng(0)
+        for seed in range(3):
+            env.reset(seed=seed)
+            for _ in range(20):
+                env.step(rng.uniform(-1, 1, env.action_dim))
+                for obj, geo in object_geometry(env).items():
+                    v = np.concatenate([p.mesh.vertices for p in geo.parts])
+                    assert (v >= lo - 1e-6).all() and (v <= hi + 1e-6).all(), (name, obj)
+        door = np.concatenate([p.mesh.vertices for p in object_geometry(env)["door"].parts])
+        assert 0 < hi[1] - door[:, 1].max() <= 0.005 + 1e-9  # the panel's back face
+        env.close()

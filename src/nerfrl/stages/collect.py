@@ -25,7 +25,9 @@ from nerfrl.names import ENV_NAMES
 if TYPE_CHECKING:
     import numpy as np
 
-VERSION = 2  # 2: push restarts every 25 steps (was: when the box fell off, ~48 steps)
+# 3: door's box ends 5 mm behind the panel (was 20); 2: push restarts every 25 steps (was: when
+# the box fell off, ~48 steps)
+VERSION = 3
 INPUTS: dict[str, str] = {}
 RESUMABLE = True  # finished shards of a killed run are reused by the next run of the same id
 SUMMARY = ("env", "n", "views", "res", "seed")
