@@ -290,7 +290,7 @@ def test_posed_field_at_the_identity_pose_is_its_inner_field_over_the_whole_box(
     torch.manual_seed(0)
     cfg = nerf_config(field="triplane", plane_res=8, plane_channels=4, width=16, depth=2)
     inner = FIELD_CLASSES["triplane"](8, cfg)
-    posed = PosedField(inner, 8, torch.tensor([1.0, 0.49, 0.49]))  # door's workspace
+    posed = PosedField(inner, 8, torch.tensor([1.0, 0.47, 0.49]))  # door's workspace
     with torch.no_grad():
         posed.head.weight.zero_()
     z = torch.randn(1, 2, 8)
