@@ -91,7 +91,7 @@ def test_stage_modules_do_not_import_torch_at_import_time() -> None:
 
 def test_door_parts_presets_are_doors_but_for_the_cpu_batch() -> None:
     """door-parts is door's scene with the handle split off: every preset trains it as door's,
-    except that `cpu` takes 8 scenes a step (three objects' steps cost 1.5x two's)."""
+    except that `cpu` takes 8 scenes a step (three objects' steps cost 1.6x two's)."""
     from dataclasses import replace
 
     from nerfrl.stages import load
