@@ -5,13 +5,17 @@
 Rows: fp32 matmul rate (the reference); NeRF decoder forward+backward through the whole render
 path (rays, box clipping, sampling, one MLP call for all objects of all scenes, composition,
 volume rendering), counting only the MLP's matmul FLOPs; image-encoder and field-encoder
-latency per 4-view, 2-object 64x64 observation, batched 16 at a time. Floors: decoder >= 35% of
-the matmul rate; image encoder <= 7 ms per observation on CPU. Exit status 1 if one fails.
+latency per 4-view, 2-object 64x64 observation, batched 16 at a time; the `cpu` field encoder
+(grid 16, 16 2D features) through FrozenEncoder.encode, 2 observations a call on one core (PPO's
+case), the median over a few seconds. Floors: decoder >= 35% of the matmul rate; image encoder
+<= 7 ms, cpu field encoder <= 10 ms per observation on CPU. Exit status 1 if one fails.
 """
 
 from __future__ import annotations
 
 import argparse
+import os
+import statistics
 import sys
 import time
 from collections.abc import Callable
@@ -23,9 +27,13 @@ from nerfrl import stages
 from nerfrl.models import nerf
 from nerfrl.models.decoders.nerf import NerfDecoder
 from nerfrl.models.encoders import FieldEncoder, ImageEncoder
+from nerfrl.models.frozen import FrozenEncoder
 from nerfrl.models.train import resolve_device, set_threads
 
 WORKSPACE = [[-0.25, -0.25, 0.0], [0.25, 0.25, 0.5]]
+# the field encoder RL can afford on one core: 5 ms/obs here where grid 16 with 32 features cost
+# 12 (its 2D CNN dominates) and grid 40 150; grid 20 with 16 features cost 7, grid 24 12
+FIELD_CPU = {"grid": 16, "features": 16}
 
 
 def best_time(fn: Callable[[], object], device: torch.device, repeats: int) -> float:
@@ -97,6 +105,35 @@ def encoder_ms(encoder: torch.nn.Module, device: torch.device, repeats: int) -> 
     return best_time(call, device, repeats) / 16 * 1e3
 
 
+def frozen_field_ms(device: torch.device, seconds: float = 3.0, batch: int = 2) -> float:
+    """Milliseconds per observation of the FIELD_CPU encoder through FrozenEncoder.encode (uint8
+    / bool numpy in), `batch` observations a call, on one core (encode uses every core of the
+    process's affinity: pinned to one for the measurement); the median over `seconds`."""
+    torch.manual_seed(0)
+    frozen = FrozenEncoder(FieldEncoder(2, (64, 64), WORKSPACE, **FIELD_CPU), {"views": 4},
+                           str(device))  # fmt: skip
+    images, masks, cams = observation(batch, torch.device("cpu"))
+    obs = ((images * 255).byte().numpy(), (masks > 0.5).numpy(), cams.numpy())
+    pinned = hasattr(os, "sched_setaffinity") and device.type == "cpu"
+    cores = os.sched_getaffinity(0) if pinned else set()
+    if pinned:
+        os.sched_setaffinity(0, {max(cores)})
+    try:
+        for _ in range(3):
+            frozen.encode(*obs)
+        times, end = [], time.perf_counter() + seconds
+        while time.perf_counter() < end:
+            t = time.perf_counter()
+            frozen.encode(*obs)
+            if device.type == "cuda":
+                torch.cuda.synchronize()
+            times.append(time.perf_counter() - t)
+    finally:
+        if pinned:
+            os.sched_setaffinity(0, cores)
+    return statistics.median(times) / batch * 1e3
+
+
 def measure(device: torch.device, repeats: int) -> dict[str, float]:
     """All four numbers at the current thread count."""
     torch.manual_seed(0)
@@ -138,10 +175,18 @@ def main(argv: list[str] | None = None) -> int:
         ]  # fmt: skip
         for name, value, floor, ok in rows:
             print(f"{t:<8}{name:<44}{value:>18}  {floor:<15}{'yes' if ok else 'NO'}")
+    fld = frozen_field_ms(device)
+    fld_ok = fld <= 10.0 or not cpu
+    name = f"cpu field enc. ({FIELD_CPU['grid']}^3, {FIELD_CPU['features']} f), frozen, 2 obs"
+    floor = "<= 10 ms (CPU)" if cpu else "reported"
+    print(f"{1:<8}{name:<44}{f'{fld:9.2f} ms/obs':>18}  {floor:<15}{'yes' if fld_ok else 'NO'}")
+    results["frozen_field_cpu_ms"] = fld
     print(f"floors (best thread count): decoder {'ok' if dec_ok else 'FAILED'}, "
-          f"image encoder {'ok' if img_ok else 'FAILED'}")  # fmt: skip
-    report("models", {**results, "decoder_floor_ok": dec_ok, "image_floor_ok": img_ok})
-    return 0 if dec_ok and img_ok else 1
+          f"image encoder {'ok' if img_ok else 'FAILED'}, "
+          f"cpu field encoder {'ok' if fld_ok else 'FAILED'}")  # fmt: skip
+    report("models", {**results, "decoder_floor_ok": dec_ok, "image_floor_ok": img_ok,
+                      "field_floor_ok": fld_ok})  # fmt: skip
+    return 0 if dec_ok and img_ok and fld_ok else 1
 
 
 if __name__ == "__main__":

@@ -3,7 +3,7 @@
 # standardised latents) from one NeRF-RL comp.+image encoder frozen at three points of its
 # pretraining curve: untrained (`--epochs 0`: the same architecture and seed before its first
 # step), after its first epoch, and at its last checkpoint. The encoder is the representation
-# study's (experiments/cpu-representation.sh: door 28 training minutes, push and mug 45), reused
+# study's (experiments/cpu-representation.sh: the preset's step budget), reused
 # from the store; each frozen point's probes are also scored on another seed's data, so its
 # representation report stands beside its curve. Two lanes, each pinned to one core, take the
 # runs from one queue; finished runs are reused. Then `nerfrl compare` writes the figure and the
@@ -16,7 +16,7 @@ NERFRL=${NERFRL:-.venv/bin/nerfrl}
 env=${1:-door}
 study_inputs "$env"
 common=(--data "$data" --encoder image --decoder comp-nerf --preset cpu)
-pretrain=${PRETRAIN:-$($NERFRL pretrain "${common[@]}" --epochs 1000 --minutes "$minutes")}
+pretrain=${PRETRAIN:-$($NERFRL pretrain "${common[@]}")}
 untrained=$($NERFRL pretrain "${common[@]}" --epochs 0)
 frozen=("$($NERFRL freeze --from "$untrained" --probe-data "$other")"
         "$($NERFRL freeze --from "$pretrain" --checkpoint 1 --probe-data "$other")"

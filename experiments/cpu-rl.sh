@@ -3,7 +3,7 @@
 # reruns, reusing the store): PPO (`--preset cpu`: 300k steps, 30 test rollouts every 30k, latents
 # standardised by the dataset statistics) on NeRF-RL comp.+image, then
 # the controls for CONTROL_STEPS: the untrained encoder and the comp. conv. autoencoder trained
-# for the same minutes (both standardised: their latents vary 15-30x less than the NeRF's), and
+# for the same steps (both standardised: their latents vary 15-30x less than the NeRF's), and
 # the NeRF unstandardised, then expert keypoints and random actions as reference lines. Two
 # lanes, each pinned to one core, take runs from one queue in that order; finished runs are
 # reused, so a rerun only adds what is missing. Then `nerfrl compare` writes the figure and the
@@ -18,8 +18,8 @@ env=${1:-door}
 study_inputs "$env"
 common=(--data "$data" --encoder image --preset cpu)
 freeze() { $NERFRL freeze --from "$($NERFRL pretrain "${common[@]}" "$@")" --probe-data "$other"; }
-nerf=${NERF:-$(freeze --decoder comp-nerf --epochs 1000 --minutes "$minutes")}
-conv=${CONV:-$(freeze --decoder comp-conv --lr 1e-4 --warmup 0 --epochs 1000 --minutes "$minutes")}
+nerf=${NERF:-$(freeze --decoder comp-nerf)}
+conv=${CONV:-$(freeze --decoder comp-conv)}
 untrained=${UNTRAINED:-$(freeze --decoder comp-nerf --epochs 0)}
 runs=()
 for s in ${SEEDS:-0 1 2}; do runs+=("--encoder $nerf --normalize --seed $s"); done

@@ -12,8 +12,8 @@ import json
 import shutil
 from pathlib import Path
 
-from nerfrl.names import method_label
 from nerfrl.models.train import plot_quality
+from nerfrl.names import method_label
 from nerfrl.store import Store, resolve_root
 
 
@@ -37,11 +37,12 @@ def main() -> None:
     store = Store(resolve_root(args.store))
     args.out.mkdir(parents=True, exist_ok=True)
     print(
-        "| encoder | train min | epochs run | loss-region PSNR (mean image) | gain "
+        "| encoder | steps | train min (measured) | last epoch "
+        "| loss-region PSNR (mean image) | gain "
         "| full PSNR (mean) | probes on another seed: mlp / knn / linear mean R^2 "
         "| per target (mlp) |"
     )
-    print("| --- | --- | --- | --- | --- | --- | --- | --- |")
+    print("| --- | --- | --- | --- | --- | --- | --- | --- | --- |")
     for ref in args.ids:
         a = store.get(ref)
         m, p = a.manifest["metrics"], a.manifest["params"]
@@ -68,7 +69,7 @@ def main() -> None:
             f"{f.get(f'other_{k}_r2_mean', float('nan')):.2f}" for k in ("mlp", "knn", "linear")
         )
         print(
-            f"| {name} | {m['train_minutes']:.1f} | {ran} | {psnr} "
+            f"| {name} | {m['steps']} | {m['train_minutes']:.1f} | {ran} | {psnr} "
             f"| {probes} | {targets} |"
         )
         tag = f"{p['decoder']}{'-untrained' if p['epochs'] == 0 else ''}"

@@ -199,3 +199,11 @@ def test_a_real_stage_prints_only_its_id_on_stdout(tmp_path: Path) -> None:
     out = subprocess.run(cmd, capture_output=True, text=True, check=True)
     (artifact,) = Store(tmp_path).artifacts("collect")
     assert out.stdout == artifact.id + "\n"
+
+
+def test_show_config_prints_each_value_with_its_source_and_builds_nothing(tmp_path: Path) -> None:
+    store = tmp_path / "store"
+    store.mkdir()
+    code = main(["--store", str(store), "collect", "door", "--preset", "cpu", "--n", "10",
+                 "--show-config"])  # fmt: skip
+    assert code == 0 and Store(store).artifacts() == []

@@ -95,8 +95,9 @@ def test_changing_one_budget_changes_only_downstream_ids() -> None:
     b = {n.label: n.id for n in expand(Experiment.from_dict(raw)).nodes}
     assert a.keys() == b.keys()
     changed = {k for k in a if a[k] != b[k]}
-    # the dataset and encoder stay; the comp+image run keeps its own [ppo."comp+image"] steps
-    assert changed == {"door compare", "door keypoints seed 0", "door random seed 0"}
+    # the dataset and encoder stay; every ppo run and the compare change
+    assert changed == {"door compare", "door comp+image @best seed 0", "door keypoints seed 0",
+                       "door random seed 0"}
 
 
 def test_a_method_table_overrides_only_that_methods_nodes() -> None:
@@ -211,3 +212,48 @@ def test_local_jobs_and_ray_executors_give_identical_artifacts(
     import ray
 
     ray.shutdown()
+
+
+# (file text after `envs` / `methods`, the text the error line must hold besides the file name)
+BAD_FILES = [
+    ('seeds = ["zero"]', "seeds = ['zero'] is not a list of integers"),
+    ("seeds = 1", "seeds = 1 is not a list of integers"),
+    ('name = 3', "name = 3 is not a string"),
+    ('sedes = [1]', "unknown key 'sedes'; valid:"),
+    ('preset = "huge"', "unknown preset 'huge'; valid: tiny, cpu, paper"),
+    ("pretrain = 3", "pretrain = 3 is not a table"),
+    ('[ppo]\nsteps = "many"', "ppo: steps = 'many' (from file [ppo]) is not an integer"),
+    ("[ppo]\nstepz = 1", "ppo has no parameter 'stepz' (set by file [ppo]); valid:"),
+    ("[ppo]\nnormalize = 1", "ppo: normalize = 1 (from file [ppo]) is not true or false"),
+    ("[ppo.keypoints]\nsteps = 1.5", "steps = 1.5 (from file [ppo.keypoints]) is not an integer"),
+    ('[ppo]\nres = [64, "x"]', "ppo: res = [64, 'x'] (from file [ppo]) is not an integer or"),
+]
+
+
+@pytest.mark.parametrize(("text", "message"), BAD_FILES, ids=[t for t, _ in BAD_FILES])
+def test_every_malformed_experiment_value_is_one_line_exit_2(
+    tmp_path: Path, text: str, message: str
+) -> None:
+    path = tmp_path / "bad.toml"
+    path.write_text(f'envs = ["door"]\nmethods = ["keypoints"]\n{text}\n')
+    (tmp_path / "store").mkdir()
+    code, _, err = cli(tmp_path / "store", "run", str(path), "--dry-run")
+    lines = err.strip().splitlines()
+    assert code == 2 and len(lines) == 1, err
+    assert lines[0].startswith(f"error: experiment file {path}: ") and message in lines[0], err
+
+
+def test_dry_run_shows_each_nodes_config_and_where_each_value_came_from(tmp_path: Path) -> None:
+    path = tmp_path / "e.toml"
+    path.write_text('envs = ["door"]\nmethods = ["comp+image"]\npreset = "cpu"\n'
+                    "[pretrain]\nlr = 0.002\n[ppo.\"comp+image\"]\nsteps = 4096\n")
+    (tmp_path / "store").mkdir()
+    code, out, err = cli(tmp_path / "store", "run", str(path), "--dry-run")
+    assert code == 0, err
+    text = " ".join(out.split())
+    pretrain = text[text.index("pretrain "):text.index("freeze ")]
+    assert "lr = 0.002 # file [pretrain]" in pretrain
+    assert "steps = 3000 # preset cpu:door" in pretrain
+    ppo = text[text.index(" ppo "):]
+    assert "steps = 4096 # file [ppo.comp+image]" in ppo
+    assert "views = 4 # encoder's data" in ppo

@@ -58,3 +58,24 @@ def test_generated_flags_parse_types_and_pass_only_what_was_given() -> None:
     assert runner.invoke(demo, ["--device", "cuda"]).exit_code == 2  # skipped: not a flag
     bad = runner.invoke(demo, ["--steps", "many"])
     assert bad.exit_code == 2 and "steps" in bad.output
+
+
+@dataclass(frozen=True)
+class Continued:
+    """A field whose comment runs on below it."""
+
+    mode: str = "a"  # a (the first) | b (the second) | c
+    # (the third) | d
+    after: int = 0  # its own doc
+
+    # a comment after a blank line belongs to no field
+    last: int = 1  # the last
+
+
+def test_a_fields_comment_lines_below_it_continue_its_doc() -> None:
+    docs = field_docs(Continued)
+    assert docs["mode"] == "a (the first) | b (the second) | c (the third) | d"
+    assert docs["after"] == "its own doc" and docs["last"] == "the last"
+    text = CliRunner().invoke(app, ["pretrain", "--help"], env={"COLUMNS": "400"}).output
+    balance = next(line for line in text.splitlines() if "--balance" in line)
+    assert "colours" in balance  # the choice on the comment's second line

@@ -20,7 +20,7 @@ from rich.table import Table
 from rich.tree import Tree
 
 from nerfrl import stages
-from nerfrl.errors import UserError, as_res, parse_res
+from nerfrl.errors import UserError, parse_res
 from nerfrl.flags import with_config_flags
 from nerfrl.stages import ConfigError, Stage
 from nerfrl.store import Artifact, Store, StoreError, dir_size, resolve_root
@@ -120,6 +120,35 @@ def stage_config(name: str) -> type:
 
 
 DeviceOpt = Annotated[str, typer.Option(help="auto, cpu or cuda.")]
+ShowOpt = Annotated[
+    bool,
+    typer.Option("--show-config", help="Print the resolved config, each value's source, and exit."),
+]
+
+
+def _config(
+    stage: Stage,
+    preset: str | None,
+    env: str | None,
+    flags: dict[str, Any],
+    derived: dict[str, Any] | None = None,
+    show: bool = False,
+) -> Any:
+    """The stage's config: defaults < preset < preset's env entry < `derived` < flags. With
+    `show`, print each field's value and source and stop (nothing runs, the store is unchanged)."""
+    resolved = stage.resolve(preset, env, [(derived_source(derived), derived or {}),
+                                           ("flag", flags)])  # fmt: skip
+    if show:
+        out.print(f"[bold]{stage.name}[/bold] config (preset {preset}, env {env}):")
+        for line in resolved.lines():
+            out.print("  " + line, markup=False)
+        raise typer.Exit(0)
+    return resolved.cfg
+
+
+def derived_source(derived: dict[str, Any] | None) -> str:
+    """The name of the layer of values a command derives from its input (ppo: the encoder)."""
+    return "encoder's data" if derived else "derived"
 
 
 @app.command()
@@ -131,14 +160,14 @@ def collect(
     ] = None,
     preset: Annotated[str, typer.Option(help=PRESET_HELP.format(stage="collect"))] = "tiny",
     as_json: JsonOpt = False,
+    show_config: ShowOpt = False,
     **overrides: Any,
 ) -> None:
     """Render an offline multi-view dataset (images, masks, cameras) of ENV; every field of the
     collect config is a flag, `--preset` fills the rest."""
     stage = stages.load("collect")
-    cfg = stage.make_config(preset, env=env, res=None if res is None else parse_res(res),
-                            **overrides)  # fmt: skip
-    _run(stage, cfg, {}, as_json)
+    flags = {**overrides, "res": None if res is None else parse_res(res)}
+    _run(stage, _config(stage, preset, env, flags, show=show_config), {}, as_json)
 
 
 @app.command()
@@ -151,6 +180,7 @@ def pretrain(
     ] = "tiny",
     device: DeviceOpt = "auto",
     as_json: JsonOpt = False,
+    show_config: ShowOpt = False,
     **overrides: Any,
 ) -> None:
     """Train an encoder with a NeRF, convolutional or contrastive objective (every field of the
@@ -158,8 +188,8 @@ def pretrain(
     stage = stages.load("pretrain")
     store = _store()
     inputs = {"data": _resolve_input(store, "data", "collect", data, env)}
-    cfg = stage.make_config(preset, env=inputs["data"].manifest.get("env"), device=device,
-                            **overrides)  # fmt: skip
+    cfg = _config(stage, preset, inputs["data"].manifest.get("env"),
+                  {**overrides, "device": device}, show=show_config)  # fmt: skip
     _run(stage, cfg, inputs, as_json)
 
 
@@ -177,11 +207,12 @@ def freeze(
     preset: Annotated[str, typer.Option(help=PRESET_HELP.format(stage="freeze"))] = "tiny",
     device: DeviceOpt = "auto",
     as_json: JsonOpt = False,
+    show_config: ShowOpt = False,
     **overrides: Any,
 ) -> None:
     """Freeze a trained encoder for RL (eval-mode weights + latent statistics + probes)."""
     stage = stages.load("freeze")
-    cfg = stage.make_config(preset, device=device, **overrides)
+    cfg = _config(stage, preset, None, {**overrides, "device": device}, show=show_config)
     store = _store()
     inputs = {"pretrain": _resolve_input(store, "from", "pretrain", from_, env)}
     if probe_data is not None:
@@ -196,11 +227,12 @@ def render(
     preset: Annotated[str, typer.Option(help=PRESET_HELP.format(stage="render"))] = "tiny",
     device: DeviceOpt = "auto",
     as_json: JsonOpt = False,
+    show_config: ShowOpt = False,
     **overrides: Any,
 ) -> None:
     """Render what a NeRF latent knows: input views, novel views, each object alone."""
     stage = stages.load("render")
-    cfg = stage.make_config(preset, device=device, **overrides)
+    cfg = _config(stage, preset, None, {**overrides, "device": device}, show=show_config)
     store = _store()
     inputs = {"pretrain": _resolve_input(store, "id", "pretrain", id)}
     a = _run(stage, cfg, inputs, as_json)
@@ -228,37 +260,41 @@ def ppo(
     ] = "tiny",
     device: DeviceOpt = "auto",
     as_json: JsonOpt = False,
+    show_config: ShowOpt = False,
     **overrides: Any,
 ) -> None:
     """Train PPO on frozen latents (or on expert keypoints / pose state); every field of the
     ppo config is a flag, `--preset` fills the rest."""
+    from nerfrl.stages.ppo import observation_of
+
     if single_shape and state_kind is None:
         raise ConfigError("--single-shape is for --state runs; an encoder run uses its data's")
     stage = stages.load("ppo")
     store = _store()
     inputs: dict[str, Artifact] = {}
-    spec: dict[str, Any] = {}
+    derived: dict[str, Any] = {}
     if state_kind is None:
-        enc = _frozen_encoder(store, encoder, env, device)
+        enc = _frozen_encoder(store, encoder, env, device, dry=show_config)
         inputs["encoder"] = enc
-        spec = _encoder_spec(enc)
-        if env is not None and spec.get("env") not in (None, env):
-            raise ConfigError(f"encoder {enc.short} was trained on {spec['env']}, not {env}")
-        env = spec.get("env", env)
+        upstream = store.lineage(enc)
+        data = (upstream.get("pretrain.data") or upstream["data"]).manifest
+        if env is not None and data.get("env") not in (None, env):
+            raise ConfigError(f"encoder {enc.short} was trained on {data['env']}, not {env}")
+        env = data.get("env", env)
+        derived = observation_of(data["params"])
     elif encoder is not None:
         raise ConfigError("give either --encoder or --state, not both")
-    if single_shape:
-        spec["single_shape"] = True
-    cfg = stage.make_config(
-        preset, env=env, state=state_kind, device=device, **overrides,
-        **{k: spec[k] for k in ("views", "res", "single_shape") if k in spec},
-    )  # fmt: skip
-    _run(stage, cfg, inputs, as_json)
+    flags = {**overrides, "state": state_kind, "device": device,
+             "single_shape": True if single_shape else None}  # fmt: skip
+    _run(stage, _config(stage, preset, env, flags, derived, show_config), inputs, as_json)
 
 
-def _frozen_encoder(store: Store, ref: str | None, env: str | None, device: str) -> Artifact:
+def _frozen_encoder(
+    store: Store, ref: str | None, env: str | None, device: str, dry: bool = False
+) -> Artifact:
     """--encoder as a freeze artifact: a pretrain artifact (the given one, or the newest of
-    either stage) is frozen at its best checkpoint first, through the store (so only once)."""
+    either stage) is frozen at its best checkpoint first, through the store (so only once);
+    `dry`: a pretrain artifact is returned as it is (its model.json holds the same spec)."""
     if ref is not None:
         a = store.get(ref)
         if a.stage not in ("freeze", "pretrain"):
@@ -272,25 +308,12 @@ def _frozen_encoder(store: Store, ref: str | None, env: str | None, device: str)
                              f"in {store.root}: run `nerfrl pretrain`")  # fmt: skip
         a = max(found, key=lambda x: (x.path / "manifest.json").stat().st_mtime)
         _say(f"using {a.stage} {a.short} (newest{' for ' + env if env else ''}) as --encoder")
-    if a.stage == "pretrain":
+    if a.stage == "pretrain" and not dry:
         stage = stages.load("freeze")
         frozen = stage.run(store, stage.make_config("tiny", device=device), {"pretrain": a})
         _say(f"froze pretrain {a.short} at its best checkpoint: freeze {frozen.artifact.short}")
         a = frozen.artifact
     return a
-
-
-def _encoder_spec(a: Artifact) -> dict[str, Any]:
-    """The input spec a frozen encoder expects (env, views, res, ...), read from its payload."""
-    from nerfrl.models.records import EncoderInfo
-
-    try:
-        spec = dict(EncoderInfo.read(a.path).spec)
-    except (OSError, json.JSONDecodeError, TypeError) as e:
-        raise StoreError(f"frozen encoder {a.short} has no readable encoder.json ({e})") from e
-    if "res" in spec:
-        spec["res"] = as_res(spec["res"])
-    return spec
 
 
 @app.command("eval")
@@ -300,11 +323,12 @@ def eval_(
     preset: Annotated[str, typer.Option(help=PRESET_HELP.format(stage="eval"))] = "tiny",
     device: DeviceOpt = "auto",
     as_json: JsonOpt = False,
+    show_config: ShowOpt = False,
     **overrides: Any,
 ) -> None:
     """Evaluate a policy: success rate with a confidence interval, optional GIFs."""
     stage = stages.load("eval")
-    cfg = stage.make_config(preset, device=device, **overrides)
+    cfg = _config(stage, preset, None, {**overrides, "device": device}, show=show_config)
     store = _store()
     inputs = {"policy": _resolve_input(store, "policy", "ppo", policy)}
     _run(stage, cfg, inputs, as_json)
@@ -319,11 +343,12 @@ def compare(
     out_dir: Annotated[Path | None, typer.Option("--out", help="Also copy plots here.")] = None,
     preset: Annotated[str, typer.Option(help=PRESET_HELP.format(stage="compare"))] = "tiny",
     as_json: JsonOpt = False,
+    show_config: ShowOpt = False,
     **overrides: Any,
 ) -> None:
     """Learning curves of several ppo runs grouped by method, with IQM tables."""
     stage = stages.load("compare")
-    cfg = stage.make_config(preset, **overrides)
+    cfg = _config(stage, preset, None, overrides, show=show_config)
     store = _store()
     runs = [store.get(i) for i in ids] if ids else store.artifacts("ppo")
     if not runs:
@@ -344,88 +369,77 @@ def compare(
 @app.command("run")
 def run_experiment(
     file: Annotated[Path, typer.Argument(help="Experiment file (experiments/*.toml).")],
-    dry_run: Annotated[bool, typer.Option("--dry-run", help="Show the plan, run nothing.")] = False,
+    dry_run: Annotated[
+        bool, typer.Option("--dry-run", help="Show the plan and each node's config; run nothing.")
+    ] = False,
     jobs: Annotated[int, typer.Option(help="Independent artifacts run in parallel.")] = 1,
     executor: Annotated[str, typer.Option(help="local or ray.")] = "local",
     address: Annotated[str | None, typer.Option(help="Ray cluster address.")] = None,
 ) -> None:
     """Run an experiment file: plan the stage graph, compute only what the store lacks."""
+    from nerfrl import experiment
+
+    if executor not in ("local", "ray"):
+        raise ConfigError(f"unknown executor {executor!r}; valid: local, ray")
+    if jobs < 1:
+        raise ConfigError(f"--jobs {jobs} is invalid; valid: 1 or more")
+    plan = experiment.load_plan(file)
+    store = _store(writable=not dry_run)
+    err.print(experiment.plan_table(plan, store))
+    if dry_run:
+        for n in plan.nodes:
+            out.print(f"[bold]{n.stage}[/bold] {n.id[:12]} {n.label}")
+            for line in stages.Resolved(n.cfg, n.sources).lines(only_set=True):
+                out.print("  " + line, markup=False)
+        return
+    _execute(plan, store, jobs, executor, address)
+    for table in experiment.result_tables(plan, store):
+        out.print(table)
+
+
+def _execute(
+    plan: Any, store: Store, jobs: int, executor: str, address: str | None
+) -> None:
+    """Run the plan with a bar of the whole plan and one line per running job: live on a
+    terminal, and in a log every STATUS_SECONDS (so a log never goes a minute without a line)."""
+    import time
+
     from rich.progress import BarColumn, MofNCompleteColumn, TextColumn, TimeElapsedColumn
 
     from nerfrl import experiment
     from nerfrl.progress import progress_bar
 
-    if executor not in ("local", "ray"):
-        raise ConfigError(f"unknown executor {executor!r}; valid: local, ray")
-    exp = experiment.Experiment.load(file)
-    plan = experiment.expand(exp)
-    store = _store(writable=not dry_run)
-    done = plan.status(store)
-    table = Table(
-        title=f"plan {exp.name}: {len(plan.nodes)} artifacts, "
-        f"{sum(not v for v in done.values())} to run"
-    )
-    for col in ("stage", "id", "what", "status"):
-        table.add_column(col)
-    for n in plan.nodes:
-        table.add_row(
-            n.stage,
-            n.id[:12],
-            n.label,
-            "[green]reused[/green]" if done[n.id] else "[yellow]to run[/yellow]",
-        )
-    err.print(table)
-    if dry_run:
-        return
-    columns = (
-        TextColumn("{task.description}"),
-        BarColumn(),
-        MofNCompleteColumn(),
-        TimeElapsedColumn(),
-    )
+    columns = (TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(),
+               TimeElapsedColumn())  # fmt: skip
     with progress_bar(*columns, disable=state.quiet) as bar:
-        task = bar.add_task(exp.name, total=len(plan.nodes))
+        task = bar.add_task(plan.experiment.name, total=len(plan.nodes))
+        shown: dict[str, Any] = {}
+        last_log = [0.0]
 
         def on_done(node: experiment.Node, reused: bool) -> None:
             bar.update(task, advance=1, description=f"{node.stage} {node.label}")
+            if node.id in shown:
+                bar.remove_task(shown.pop(node.id))
+            if not reused and not state.quiet:
+                bar.console.print(f"done {node.stage} {node.label} ({node.id[:12]})",
+                                  highlight=False, markup=False)  # fmt: skip
 
-        experiment.execute(
-            plan, store, jobs=jobs, executor=executor, address=address, on_done=on_done
-        )
-    summary = Table(title=f"{exp.name}: final success (mean over seeds)")
-    for col in ("env", "method", "seeds", "final success"):
-        summary.add_column(col)
-    for row in experiment.summary_rows(plan, store):
-        summary.add_row(row["env"], row["method"], str(row["seeds"]), f"{row['final_success']:.2f}")
-    out.print(summary)
-    encoders = experiment.encoder_rows(plan, store)
-    if encoders:
-        learned = Table(title=f"{exp.name}: what the encoders learned (held-out episodes)")
-        for col in ("encoder", "train min", "PSNR - mean image (untrained)",
-                    "MLP probe R^2 (untrained)"):  # fmt: skip
-            learned.add_column(col)
-        for r in encoders:
-            learned.add_row(r["encoder"], f"{r['minutes']:.1f}",
-                            f"{r['psnr_gain']:+.1f} dB ({r['untrained_psnr_gain']:+.1f})",
-                            f"{r['mlp_r2']:.2f} ({r['untrained_mlp_r2']:.2f})")  # fmt: skip
-        out.print(learned)
-        for r in encoders:
-            out.print(f"{r['encoder']}: " + ", ".join(str(p) for p in r["figures"]))
-    geometry = experiment.geometry_rows(plan, store)
-    if geometry:
-        objects = sorted(k[4:] for k in geometry[0] if k.startswith("iou_") and k != "iou_mean")
-        shapes = Table(title=f"{exp.name}: geometry of the extracted surfaces (held-out samples)")
-        for col in ("encoder", "epoch", *(f"IoU {o}" for o in objects), "Chamfer mean (mm)"):
-            shapes.add_column(col)
-        for r in geometry:
-            shapes.add_row(r["render"].removesuffix(" render"), str(r["epoch"]),
-                           *(f"{r[f'iou_{o}']:.2f}" for o in objects),
-                           f"{r['chamfer_mm_mean']:.1f}")  # fmt: skip
-        out.print(shapes)
-    for env, node in plan.compares.items():
-        a = store.find("compare", node.id)
-        plots = sorted(a.path.glob("*.png")) if a else []
-        out.print(f"{env}: {plots[0] if plots else a.path if a else '(not built)'}")
+        def on_status(running: list[experiment.Job]) -> None:
+            for job in running:
+                text = f"  {job.node.stage} {job.node.label}: {job.last[:100]}"
+                if job.node.id not in shown:
+                    shown[job.node.id] = bar.add_task(text, total=None)
+                bar.update(shown[job.node.id], description=text)
+            now = time.monotonic()
+            if bar.plain and now - last_log[0] >= experiment.STATUS_SECONDS - 1:
+                last_log[0] = now
+                for job in running:
+                    bar.console.print(f"running {job.node.stage} {job.node.label} "
+                                      f"({job.minutes:.1f} min): {job.last or 'starting'}",
+                                      highlight=False, markup=False)  # fmt: skip
+
+        experiment.execute(plan, store, jobs=jobs, executor=executor, address=address,
+                           on_done=on_done, on_status=on_status)  # fmt: skip
 
 
 # ---- store commands ---------------------------------------------------------------------------

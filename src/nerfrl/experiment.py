@@ -11,6 +11,7 @@ from __future__ import annotations
 import json
 import subprocess
 import sys
+import time
 import tomllib
 from collections.abc import Callable, Iterator, Mapping
 from concurrent.futures import FIRST_COMPLETED, Future, ThreadPoolExecutor, wait
@@ -20,10 +21,18 @@ from typing import Any
 
 from nerfrl import stages
 from nerfrl.names import ENV_NAMES, METHODS
-from nerfrl.stages import ConfigError, split_params
+from nerfrl.stages import ConfigError, split_params, typed
+from nerfrl.stages.ppo import observation_of
 from nerfrl.store import Artifact, Store, artifact_id
 
 STAGE_SECTIONS = ("collect", "pretrain", "freeze", "render", "ppo", "eval")
+TOP_KEYS: dict[str, Any] = {
+    "name": str, "envs": tuple[str, ...], "methods": tuple[str, ...], "seeds": tuple[int, ...],
+    "preset": str, "checkpoints": tuple[str | int, ...], "mask_perturb": tuple[str, ...],
+    "note": str,
+}  # fmt: skip
+"""The experiment file's top-level keys and the type of each."""
+PRESET_NAMES = ("tiny", "cpu", "paper")
 PER_METHOD = ("pretrain", "freeze", "render", "ppo")  # stages whose nodes belong to one method
 
 
@@ -40,6 +49,8 @@ class Experiment:
     checkpoints: tuple[str, ...] = ("best",)
     mask_perturb: tuple[str, ...] = ()
     overrides: Mapping[str, Mapping[str, Any]] = field(default_factory=dict)
+    note: str = ""
+    """Printed under the results (the demo: where the full study's numbers are)."""
 
     @classmethod
     def load(cls, path: Path) -> Experiment:
@@ -49,33 +60,43 @@ class Experiment:
             raise ConfigError(f"cannot read experiment file {path}: {e.strerror}") from e
         except tomllib.TOMLDecodeError as e:
             raise ConfigError(f"experiment file {path} is not valid TOML: {e}") from e
-        return cls.from_dict(raw, default_name=Path(path).stem)
+        try:
+            return cls.from_dict(raw, default_name=Path(path).stem)
+        except ConfigError as e:
+            raise ConfigError(f"experiment file {path}: {e}") from e
 
     @classmethod
     def from_dict(cls, raw: Mapping[str, Any], default_name: str = "experiment") -> Experiment:
-        known = {"name", "envs", "methods", "seeds", "preset", "checkpoints", "mask_perturb"}
-        unknown = set(raw) - known - set(STAGE_SECTIONS)
+        unknown = set(raw) - set(TOP_KEYS) - set(STAGE_SECTIONS)
         if unknown:
             raise ConfigError(
-                f"experiment has unknown key(s) {', '.join(sorted(unknown))}; valid: "
-                f"{', '.join(sorted(known | set(STAGE_SECTIONS)))}"
+                f"unknown key {sorted(unknown)[0]!r}; valid: "
+                f"{', '.join(sorted(set(TOP_KEYS) | set(STAGE_SECTIONS)))}"
             )
+        top = {k: typed(k, raw[k], TOP_KEYS[k]) for k in TOP_KEYS if k in raw}
+        for k in STAGE_SECTIONS:
+            if k in raw and not isinstance(raw[k], Mapping):
+                raise ConfigError(f"{k} = {raw[k]!r} is not a table; write it as [{k}]")
         exp = cls(
-            name=str(raw.get("name", default_name)),
-            envs=tuple(raw.get("envs", ())),
-            methods=tuple(raw.get("methods", ())),
-            seeds=tuple(int(s) for s in raw.get("seeds", (0,))),
-            preset=str(raw.get("preset", "tiny")),
-            checkpoints=tuple(str(c) for c in raw.get("checkpoints", ("best",))),
-            mask_perturb=tuple(raw.get("mask_perturb", ())),
+            name=top.get("name", default_name),
+            envs=top.get("envs", ()),
+            methods=top.get("methods", ()),
+            seeds=top.get("seeds", (0,)),
+            preset=top.get("preset", "tiny"),
+            checkpoints=tuple(str(c) for c in top.get("checkpoints", ("best",))),
+            mask_perturb=top.get("mask_perturb", ()),
+            note=top.get("note", ""),
             overrides={k: dict(raw[k]) for k in STAGE_SECTIONS if k in raw},
         )
         for env in exp.envs:
             if env not in ENV_NAMES:
-                raise ConfigError(f"unknown env {env!r}; valid: {', '.join(ENV_NAMES)}")
+                raise ConfigError(f"envs: unknown env {env!r}; valid: {', '.join(ENV_NAMES)}")
         for m in exp.methods:
             if m not in METHODS:
-                raise ConfigError(f"unknown method {m!r}; valid: {', '.join(METHODS)}")
+                raise ConfigError(f"methods: unknown method {m!r}; valid: {', '.join(METHODS)}")
+        if exp.preset not in PRESET_NAMES:
+            raise ConfigError(f"preset: unknown preset {exp.preset!r}; valid: "
+                              f"{', '.join(PRESET_NAMES)}")  # fmt: skip
         for stage, section in exp.overrides.items():
             for key, value in section.items():
                 if isinstance(value, dict) and (key not in exp.methods or stage not in PER_METHOD):
@@ -97,6 +118,7 @@ class Node:
     cfg: Any
     inputs: dict[str, Node]
     label: str
+    sources: dict[str, str] = field(default_factory=dict, compare=False)
     id: str = ""
 
     def __post_init__(self) -> None:
@@ -118,6 +140,15 @@ class Plan:
         return {n.id: store.find(n.stage, n.id) is not None for n in self.nodes}
 
 
+def load_plan(path: Path) -> Plan:
+    """The plan of an experiment file; any bad value is one ConfigError naming the file."""
+    exp = Experiment.load(path)
+    try:
+        return expand(exp)
+    except ConfigError as e:
+        raise ConfigError(f"experiment file {path}: {e}") from e
+
+
 def expand(exp: Experiment) -> Plan:
     """Expand an experiment into its (deduplicated) graph of stage nodes."""
     nodes: dict[str, Node] = {}
@@ -128,17 +159,22 @@ def expand(exp: Experiment) -> Plan:
         inputs: Mapping[str, Node] | None = None,
         env: str | None = None,
         method: str | None = None,
+        derived: Mapping[str, Any] | None = None,
         **params: Any,
     ) -> Node:
         s = stages.load(stage)
         table = exp.overrides.get(stage, {})
-        section = {k: v for k, v in table.items() if not isinstance(v, dict)}
-        section |= table.get(method, {}) if method else {}
-        cfg = s.make_config(exp.preset, env=env, **{**section, **params})
+        layers = [(f"file [{stage}]", {k: v for k, v in table.items()
+                                         if not isinstance(v, dict)})]  # fmt: skip
+        if method and method in table:
+            layers.append((f"file [{stage}.{method}]", table[method]))
+        resolved = s.resolve(exp.preset, env, [*layers, ("encoder's data", derived or {}),
+                                               ("plan", params)])  # fmt: skip
+        cfg = resolved.cfg
         if stage == "collect":  # the plan shows what a dataset costs
             h, w = cfg.size
             label = f"{label}: {cfg.n} samples x {cfg.views} views at {h}x{w}"
-        node = Node(stage, cfg, dict(inputs or {}), label)
+        node = Node(stage, cfg, dict(inputs or {}), label, resolved.sources)
         return nodes.setdefault(node.id, node)
 
     compares: dict[str, Node] = {}
@@ -149,7 +185,7 @@ def expand(exp: Experiment) -> Plan:
         runs: list[Node] = []
         if learned:
             data = add("collect", env, env=env, perturbed_views="multi-curl" in learned or None)
-            views, res = data.cfg.views, data.cfg.res
+            observed = observation_of(split_params(data.cfg)[0])
             for m in learned:
                 encoder, decoder = METHODS[m].encoder, METHODS[m].decoder
                 # env: the preset's per-env entries, as `nerfrl pretrain` applies them
@@ -170,9 +206,7 @@ def expand(exp: Experiment) -> Plan:
                                 env=env,
                                 method=m,
                                 seed=seed,
-                                views=views,
-                                res=res,
-                                single_shape=data.cfg.single_shape,
+                                derived=observed,
                             )
                         )
         for m in states:
@@ -221,16 +255,37 @@ def _payload(node: Node, store: Store) -> tuple[str, str, dict, dict, dict]:
     return str(store.root), node.stage, params, runtime, {s: n.id for s, n in node.inputs.items()}
 
 
-def _run_subprocess(store_root: str, stage: str, params: dict, runtime: dict, inputs: dict) -> str:
-    """One node in a fresh interpreter: stages may start pools of their own."""
+@dataclass
+class Job:
+    """A node running in a worker process: when it started and the last line it printed."""
+
+    node: Node
+    started: float = field(default_factory=time.monotonic)
+    last: str = ""
+
+    @property
+    def minutes(self) -> float:
+        return (time.monotonic() - self.started) / 60
+
+
+def _run_subprocess(job: Job, store_root: str, stage: str, params: dict, runtime: dict,
+                    inputs: dict) -> str:  # fmt: skip
+    """One node in a fresh interpreter (stages may start pools of their own); its stderr lines
+    (progress, reports) are kept in `job.last` for the plan's status lines."""
     payload = json.dumps([store_root, stage, params, runtime, inputs])
-    proc = subprocess.run(
-        [sys.executable, "-m", "nerfrl.experiment", payload], capture_output=True, text=True
-    )
-    if proc.returncode != 0:
-        tail = proc.stderr.strip().splitlines()[-1:] or ["(no output)"]
-        raise RuntimeError(f"{stage} failed: {tail[0]}")
-    return proc.stdout.strip().splitlines()[-1]
+    proc = subprocess.Popen([sys.executable, "-m", "nerfrl.experiment", payload],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)  # fmt: skip
+    assert proc.stderr is not None and proc.stdout is not None
+    for line in proc.stderr:
+        if line.strip():
+            job.last = line.strip()
+    stdout = proc.stdout.read()
+    if proc.wait() != 0:
+        raise RuntimeError(f"{stage} {job.node.label} failed: {job.last or '(no output)'}")
+    return stdout.strip().splitlines()[-1]
+
+
+StatusFn = Callable[[list[Job]], None]
 
 
 def execute(
@@ -240,8 +295,10 @@ def execute(
     executor: str = "local",
     address: str | None = None,
     on_done: Callable[[Node, bool], None] | None = None,
+    on_status: StatusFn | None = None,
 ) -> None:
-    """Run every node the store lacks, parents before children."""
+    """Run every node the store lacks, parents before children. With jobs > 1, `on_status`
+    gets the running jobs every STATUS_SECONDS and whenever one starts or ends."""
     todo = [n for n in plan.nodes if store.find(n.stage, n.id) is None]
     for n in plan.nodes:
         if n not in todo and on_done:
@@ -249,13 +306,20 @@ def execute(
     if executor == "ray":
         _execute_ray(todo, store, address, on_done)
     elif executor == "local":
-        _execute_local(todo, store, jobs, on_done)
+        _execute_local(todo, store, jobs, on_done, on_status)
     else:
         raise ConfigError(f"unknown executor {executor!r}; valid: local, ray")
 
 
+STATUS_SECONDS = 20.0
+
+
 def _execute_local(
-    todo: list[Node], store: Store, jobs: int, on_done: Callable[[Node, bool], None] | None
+    todo: list[Node],
+    store: Store,
+    jobs: int,
+    on_done: Callable[[Node, bool], None] | None,
+    on_status: StatusFn | None = None,
 ) -> None:
     if jobs <= 1:
         for n in todo:
@@ -264,10 +328,10 @@ def _execute_local(
                 on_done(n, False)
         return
     pending = {n.id: n for n in todo}
-    running: dict[Future[str], Node] = {}
+    running: dict[Future[str], Job] = {}
     with ThreadPoolExecutor(max_workers=jobs) as pool:
         while pending or running:
-            busy = {n.id for n in running.values()}
+            busy = {j.node.id for j in running.values()}
             ready = [
                 n
                 for n in pending.values()
@@ -275,15 +339,18 @@ def _execute_local(
             ]
             for n in ready[: jobs - len(running)]:
                 del pending[n.id]
-                running[pool.submit(_run_subprocess, *_payload(n, store))] = n
+                job = Job(n)
+                running[pool.submit(_run_subprocess, job, *_payload(n, store))] = job
             if not running:
                 raise RuntimeError("plan has a cycle")  # cannot happen: nodes are topological
-            finished, _ = wait(running, return_when=FIRST_COMPLETED)
+            if on_status:
+                on_status(list(running.values()))
+            finished, _ = wait(running, timeout=STATUS_SECONDS, return_when=FIRST_COMPLETED)
             for fut in finished:
-                n = running.pop(fut)
+                job = running.pop(fut)
                 fut.result()
                 if on_done:
-                    on_done(n, False)
+                    on_done(job.node, False)
 
 
 def _execute_ray(
@@ -326,16 +393,79 @@ def _built(plan: Plan, store: Store, stage: str) -> Iterator[tuple[Node, Artifac
 
 
 def summary_rows(plan: Plan, store: Store) -> list[dict[str, Any]]:
-    """Per env and method: mean final success over the seeds of the built ppo runs."""
-    groups: dict[tuple[str, str], list[float]] = {}
+    """Per env and method: mean final success over the seeds of the built ppo runs, and the
+    step they ran to (the fewest of its seeds)."""
+    groups: dict[tuple[str, str], list[tuple[float, int]]] = {}
     for n, _, metrics in _built(plan, store, "ppo"):
         label = n.label.rsplit(" seed ", 1)[0]
         env, method = label.split(" ", 1)
-        groups.setdefault((env, method), []).append(float(metrics.get("final_success", 0.0)))
+        groups.setdefault((env, method), []).append(
+            (float(metrics.get("final_success", 0.0)), int(metrics.get("steps", n.cfg.steps))))
     return [
-        {"env": e, "method": m, "seeds": len(v), "final_success": sum(v) / len(v)}
+        {"env": e, "method": m, "seeds": len(v), "steps": min(st for _, st in v),
+         "final_success": sum(x for x, _ in v) / len(v)}
         for (e, m), v in sorted(groups.items())
-    ]
+    ]  # fmt: skip
+
+
+def plan_table(plan: Plan, store: Store) -> Any:
+    """The plan as a rich table: each node's stage, id, what it is, reused or to run."""
+    from rich.table import Table
+
+    done = plan.status(store)
+    table = Table(title=f"plan {plan.experiment.name}: {len(plan.nodes)} artifacts, "
+                        f"{sum(not v for v in done.values())} to run")  # fmt: skip
+    for col in ("stage", "id", "what", "status"):
+        table.add_column(col)
+    for n in plan.nodes:
+        table.add_row(n.stage, n.id[:12], n.label,
+                      "[green]reused[/green]" if done[n.id] else "[yellow]to run[/yellow]")
+    return table
+
+
+def result_tables(plan: Plan, store: Store) -> list[Any]:
+    """What a finished plan shows: final success per method (and the step it is measured at),
+    what each encoder learned, the geometry of rendered surfaces, the compare plots, the note."""
+    from rich.table import Table
+
+    name = plan.experiment.name
+    summary = Table(title=f"{name}: final success (mean over seeds)")
+    for col in ("env", "method", "seeds", "at step", "final success"):
+        summary.add_column(col)
+    for row in summary_rows(plan, store):
+        summary.add_row(row["env"], row["method"], str(row["seeds"]), f"{row['steps']:,}",
+                        f"{row['final_success']:.2f}")  # fmt: skip
+    shown: list[Any] = [summary]
+    encoders = encoder_rows(plan, store)
+    if encoders:
+        learned = Table(title=f"{name}: what the encoders learned (held-out episodes)")
+        for col in ("encoder", "steps", "PSNR - mean image (untrained)",
+                    "MLP probe R^2 (untrained)"):  # fmt: skip
+            learned.add_column(col)
+        for r in encoders:
+            learned.add_row(r["encoder"], str(r["steps"]),
+                            f"{r['psnr_gain']:+.1f} dB ({r['untrained_psnr_gain']:+.1f})",
+                            f"{r['mlp_r2']:.2f} ({r['untrained_mlp_r2']:.2f})")  # fmt: skip
+        shown.append(learned)
+        shown += [f"{r['encoder']}: " + ", ".join(str(p) for p in r["figures"]) for r in encoders]
+    geometry = geometry_rows(plan, store)
+    if geometry:
+        objects = sorted(k[4:] for k in geometry[0] if k.startswith("iou_") and k != "iou_mean")
+        shapes = Table(title=f"{name}: geometry of the extracted surfaces (held-out samples)")
+        for col in ("encoder", "epoch", *(f"IoU {o}" for o in objects), "Chamfer mean (mm)"):
+            shapes.add_column(col)
+        for r in geometry:
+            shapes.add_row(r["render"].removesuffix(" render"), str(r["epoch"]),
+                           *(f"{r[f'iou_{o}']:.2f}" for o in objects),
+                           f"{r['chamfer_mm_mean']:.1f}")  # fmt: skip
+        shown.append(shapes)
+    for env, node in plan.compares.items():
+        a = store.find("compare", node.id)
+        plots = sorted(a.path.glob("*.png")) if a else []
+        shown.append(f"{env}: {plots[0] if plots else a.path if a else '(not built)'}")
+    if plan.experiment.note:
+        shown.append(plan.experiment.note)
+    return shown
 
 
 def encoder_rows(plan: Plan, store: Store) -> list[dict[str, Any]]:
@@ -344,7 +474,7 @@ def encoder_rows(plan: Plan, store: Store) -> list[dict[str, Any]]:
     for n, a, m in _built(plan, store, "pretrain"):
         grids = sorted((a.path / "grids").glob("*.png"))
         rows.append({
-            "encoder": n.label, "minutes": m.get("train_minutes", float("nan")),
+            "encoder": n.label, "steps": m.get("steps", 0),
             "psnr_gain": m.get("psnr_region_gain", float("nan")),
             "untrained_psnr_gain": m.get("untrained_psnr_region_gain", float("nan")),
             "mlp_r2": m.get("mlp_r2_mean", float("nan")),

@@ -15,16 +15,24 @@ from typing import Annotated, Any, get_args, get_origin, get_type_hints
 import typer
 
 FIELD_DOC = re.compile(r"^\s+(\w+): [^=]+= .*?#\s*(.+)$")
+CONTINUATION = re.compile(r"^\s+#\s*(.+)$")
 
 
 def field_docs(config: type) -> dict[str, str]:
-    """Each field's doc: the trailing comment of `name: type = default  # doc`, or the string
-    right below the field (an attribute docstring), first sentence only."""
+    """Each field's doc: the trailing comment of `name: type = default  # doc` with the comment
+    lines right below it (its continuation), or the string right below the field (an attribute
+    docstring), first sentence only."""
     source = inspect.getsource(config)
-    docs = {}
+    docs: dict[str, str] = {}
+    last = None  # the field whose comment a comment-only line continues
     for line in source.splitlines():
         if m := FIELD_DOC.match(line):
-            docs[m.group(1)] = m.group(2).strip()
+            last = m.group(1)
+            docs[last] = m.group(2).strip()
+        elif last and (c := CONTINUATION.match(line)):
+            docs[last] += " " + c.group(1).strip()
+        else:
+            last = None
     body = ast.parse(inspect.cleandoc("\n" + source)).body[0]
     assert isinstance(body, ast.ClassDef)
     for field, after in zip(body.body, body.body[1:], strict=False):

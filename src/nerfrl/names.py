@@ -11,16 +11,13 @@ ENV_NAMES: tuple[str, ...] = ("mug", "push", "door", "door-parts")
 LOADERS: tuple[str, ...] = ("auto", "memory", "stream")
 """How a dataset is read for training (models.data.load)."""
 CONDITIONS: tuple[str, ...] = ("input", "every", "film")
-"""Where a NeRF field's latent enters its MLP (models.decoders.nerf.LatentField)."""
+"""Where a NeRF field's latent enters its MLP (models.decoders.mlp.MlpField)."""
 FIELDS: tuple[str, ...] = ("mlp", "triplane")
 """What a NeRF decoder's latent-conditioned field is (models.decoders.nerf.FIELD_CLASSES)."""
-POSE_FRAMES: tuple[str, ...] = ("box", "iso")
-"""A posed field's object frame (models.decoders.posed.PosedField): stretched over the whole
-box, or only scaled by its largest half-extent (pretrain before version 9)."""
 MERGES: tuple[str, ...] = ("mean", "concat")
 """How an image encoder joins its per-view features (models.encoders.image.ImageEncoder)."""
 BALANCES: tuple[str, ...] = ("pixels", "objects", "edges", "colours")
-"""How a NeRF decoder draws its loss-region rays (models.decoders.nerf.NerfDecoder)."""
+"""How a NeRF decoder draws its loss-region rays (models.decoders.sampling.PixelSampler)."""
 
 
 @dataclass(frozen=True)

@@ -1,15 +1,19 @@
-"""Decoders: shapes of renders, hierarchical sampling, ray sampling from the masks."""
+"""Decoders: the capability flags, shapes of renders, ray sampling from the masks, fields."""
 
 import pytest
 import torch
 
-from nerfrl.models import nerf
+from nerfrl.models import build_model, nerf
 from nerfrl.models.data import Dataset, to_batch
-from nerfrl.models.decoders import ConvDecoder, NerfDecoder
-from nerfrl.models.decoders.nerf import FIELD_CLASSES, LatentField, colour_balanced, edge_density
+from nerfrl.models.decoders import DECODERS, ConvDecoder, NerfDecoder
+from nerfrl.models.decoders.mlp import MlpField
+from nerfrl.models.decoders.nerf import FIELD_CLASSES
 from nerfrl.models.decoders.posed import PosedField, rotation_6d
+from nerfrl.models.decoders.sampling import colour_balanced, edge_density
 from nerfrl.models.decoders.triplane import TriplaneField
+from nerfrl.models.report import loss_region
 from nerfrl.stages.pretrain import Config
+from tests.conftest import CONVNET, tiny
 
 
 def nerf_config(**kw: object) -> Config:
@@ -47,44 +51,67 @@ def test_nerf_reconstruct_shapes_and_black_outside_the_box(dataset: Dataset) -> 
     assert dec.render_objects(z, b.cameras).shape == (1, 2, 2, 16, 16, 3)
 
 
-def test_hierarchical_sampling_trains(dataset: Dataset) -> None:
+@pytest.mark.parametrize("name", list(DECODERS))
+def test_each_capability_flag_promises_its_method(dataset: Dataset, name: str) -> None:
+    """Callers test a decoder's flags, never its attributes: a flag that is set works, one that
+    is not raises, and the spec's class answers without building the decoder."""
     torch.manual_seed(0)
-    dec = decoder(dataset, hierarchical=True, importance=4)
-    z = torch.randn(2, 2, 8, requires_grad=True)
+    model = build_model(tiny(encoder="image", decoder=name, **CONVNET), dataset.spec).eval()
+    dec = model.decoder
+    assert type(dec) is DECODERS[name].cls
+    b = to_batch(dataset, [0, 1, 2, 3])
+    with torch.no_grad():
+        z = model.encoder(b.images, b.masks, b.cameras)
+    m, cams = z.shape[1], b.cameras[:, :1]
+    o, d = nerf.camera_rays(cams[:, 0], nerf.pixel_centres(16, 16)[:5].expand(4, -1, 2))
+    calls = {
+        "reconstructs": (lambda: dec.reconstruct(z, cams), (4, 1, 16, 16, 3)),
+        "renders_rays": (lambda: dec.render_rays(z, o, d, False)[0], (4, 5, 3)),
+        "renders_objects": (lambda: dec.render_objects(z, cams), (4, m, 1, 16, 16, 3)),
+        "has_field": (lambda: dec.query(o[:, :, None], z)[0], (4, m, 5, 1)),
+    }
+    for flag, (call, shape) in calls.items():
+        if getattr(dec, flag):
+            assert call().shape == shape, (name, flag)
+        else:
+            with pytest.raises(NotImplementedError, match=flag):
+                call()
+    loss, metrics = model.loss(b)
+    assert torch.isfinite(loss) and metrics
 
-    loss, metrics = dec.loss(GivenLatent(z), to_batch(dataset, [0, 1]))
-    loss.backward()
-    assert torch.isfinite(loss) and z.grad is not None and z.grad.abs().sum() > 0
+
+@pytest.mark.parametrize("field", ["mlp", "triplane"])
+def test_every_field_starts_from_the_density_and_colour_its_biases_set(field: str) -> None:
+    cfg = nerf_config(field=field, plane_res=8, plane_channels=4, width=16, depth=2,
+                      sigma_bias=0.5, rgb_bias=-1.0)  # fmt: skip
+    f = FIELD_CLASSES[field](8, cfg)
+    head = f.out if field == "mlp" else f.mlp[-1]
+    with torch.no_grad():
+        head.weight.zero_()  # the head alone decides: its biases through its activations
+    sigma, rgb = f(torch.rand(1, 5, 3) * 2 - 1, torch.randn(1, 2, 8))
+    assert torch.allclose(sigma, torch.nn.functional.softplus(torch.tensor(0.5)).expand(1, 2, 5))
+    assert torch.allclose(rgb, torch.sigmoid(torch.tensor(-1.0)).expand(1, 2, 5, 3))
 
 
-def test_loss_views_split_each_scenes_rays_among_distinct_views(dataset: Dataset) -> None:
-    torch.manual_seed(0)
-    dec = decoder(dataset, loss_views=2)
-    calls = []
-    sample = dec.sample_pixels
-
-    def recorded(masks: torch.Tensor, cams: torch.Tensor, images: torch.Tensor,
-                 rays: int = 0) -> torch.Tensor:  # fmt: skip
-        calls.append((cams, rays))
-        return sample(masks, cams, images, rays)
-
-    dec.sample_pixels = recorded  # type: ignore[method-assign]
-    z = torch.randn(2, 2, 8, requires_grad=True)
-    loss, _ = dec.loss(GivenLatent(z), to_batch(dataset, [0, 1]))
-    (cams, rays), = calls
-    assert cams.shape == (4, 3, 4) and rays == 6  # 2 scenes x 2 views, 12 rays each split
-    assert not torch.equal(cams[0], cams[1]) and not torch.equal(cams[2], cams[3])
-    loss.backward()
-    assert z.grad is not None and z.grad.abs().sum() > 0
+def test_decoder_weights_keep_the_names_older_checkpoints_hold(dataset: Dataset) -> None:
+    """Checkpoints name each field's layers; a refactor that renamed them would stop older
+    artifacts from loading."""
+    keys = {}
+    for name, kw in {"mlp": {}, "triplane": {"field": "triplane", "plane_res": 8},
+                     "posed": {"pose": True}}.items():  # fmt: skip
+        keys[name] = set(decoder(dataset, **kw).state_dict())
+    assert {"lo", "hi", "field.inp.weight", "field.lat.weight", "field.out.weight",
+            "field.out.bias", "field.hidden.0.weight"} <= keys["mlp"]  # fmt: skip
+    assert {"field.start.weight", "field.mlp.4.weight", "field.mlp.4.bias"} <= keys["triplane"]
+    assert {"field.head.weight", "field.aspect", "field.inner.out.weight"} <= keys["posed"]
 
 
 def test_foreground_rays_come_from_the_dilated_mask(dataset: Dataset) -> None:
     torch.manual_seed(0)
     dec = decoder(dataset, fg_fraction=1.0, dilate=1)
-    dec.rays = 200
     b = to_batch(dataset, [0, 1])
     mask = b.masks[:, 0].amax(1)
-    idx = dec.sample_pixels(b.masks[:, 0], b.cameras[:, 0])
+    idx = dec.sample_pixels(b.masks[:, 0], b.cameras[:, 0], rays=200)
     dilated = torch.nn.functional.max_pool2d(mask[:, None], 3, 1, 1)[:, 0].flatten(1)
     assert dilated.gather(1, idx).all()
 
@@ -94,6 +121,29 @@ def test_conv_decoder_image_size_for_any_resolution() -> None:
         dec = ConvDecoder(8, res)
         out = dec.decode(torch.randn(2, 3, 8), torch.rand(2, 4, 3, 4) + 0.1)
         assert out.shape == (2, 4, *res, 3)
+
+
+def test_conv_autoencoder_does_not_collapse_to_the_black_image(dataset: Dataset) -> None:
+    """The targets I o M are mostly black: a sigmoid output saturated there and stayed at the
+    all-black image for good (exactly its error from step 20 on); the linear output learns."""
+    torch.manual_seed(0)
+    cfg = tiny(encoder="image", decoder="comp-conv", **CONVNET)
+    model = build_model(cfg, dataset.spec)
+    b = to_batch(dataset, list(range(6)))
+    opt = torch.optim.Adam(model.parameters(), lr=cfg.lr)
+    for _ in range(30):
+        loss, _ = model.loss(b)
+        opt.zero_grad()
+        loss.backward()
+        opt.step()
+    with torch.no_grad():
+        pred = model.eval().decoder.reconstruct(model.encoder(b.images, b.masks, b.cameras),
+                                                b.cameras)  # fmt: skip
+    assert pred.min() >= 0 and pred.max() <= 1  # clamped where it is evaluated
+    region = loss_region(b.masks, 1)[..., None].expand_as(b.target)
+    mse, black = ((pred - b.target)[region].pow(2).mean(), b.target[region].pow(2).mean())
+    print(f"loss-region MSE {mse:.4f}, all-black image {black:.4f}")
+    assert mse < 0.5 * black  # > 3 dB better than black
 
 
 def test_object_balance_gives_a_small_object_its_share_of_rays() -> None:
@@ -139,24 +189,24 @@ def test_visible_opacity_shares_the_composed_weights(dataset: Dataset) -> None:
 
 
 def test_every_layer_conditioning_and_the_authors_field() -> None:
-    field = LatentField(8, nerf_config(width=300, depth=3, freqs=0, embed=64))
+    field = MlpField(8, nerf_config(width=300, depth=3, freqs=0, embed=64))
     assert [m.out_features for m in field.hidden] == [300, 300] and field.out.in_features == 300
     assert field.embed[0].in_features == 3 and field.inp.in_features == 64
-    every = LatentField(8, nerf_config(width=16, depth=3, condition="every"))
+    every = MlpField(8, nerf_config(width=16, depth=3, condition="every"))
     assert every.lat.out_features == 3 * 16
     x = torch.rand(1, 5, 3) * 2 - 1
     s1, _ = every(x, torch.zeros(1, 1, 8))
     s2, _ = every(x, torch.ones(1, 1, 8))
     assert not torch.allclose(s1, s2)
     with pytest.raises(ValueError, match="valid: input, every, film"):
-        LatentField(8, nerf_config(condition="concat"))
+        MlpField(8, nerf_config(condition="concat"))
 
 
 def test_film_conditioning_scales_and_shifts_every_layer() -> None:
     torch.manual_seed(0)
-    film = LatentField(8, nerf_config(width=16, depth=3, condition="film"))
+    film = MlpField(8, nerf_config(width=16, depth=3, condition="film"))
     assert film.lat.out_features == 2 * 3 * 16  # a shift and a scale per layer
-    every = LatentField(8, nerf_config(width=16, depth=3, condition="every"))
+    every = MlpField(8, nerf_config(width=16, depth=3, condition="every"))
     every.load_state_dict({k: v for k, v in film.state_dict().items() if k != "lat.weight"},
                           strict=False)  # fmt: skip
     x = torch.rand(1, 5, 3) * 2 - 1

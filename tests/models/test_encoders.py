@@ -244,4 +244,4 @@ def test_paper_preset_builds_the_authors_architecture() -> None:
     assert field.freqs == 0 and field.embed[0].in_features == 3 and field.inp.in_features == 64
     assert [field.inp.out_features, *(m.out_features for m in field.hidden)] == [300, 300, 300]
     assert field.out.out_features == 4 and field.lat.in_features == 64
-    assert model.decoder.samples == 100 and model.decoder.fg_fraction == 1.0
+    assert model.decoder.samples == 100 and model.decoder.sampler.fg_fraction == 1.0

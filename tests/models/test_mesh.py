@@ -11,9 +11,10 @@ import pytest
 import torch
 import trimesh
 from PIL import Image
-from torch import Tensor, nn
+from torch import Tensor
 
 from nerfrl.models import nerf
+from nerfrl.models.decoders import Decoder
 from nerfrl.models.mesh import (
     COMPOSED,
     Extraction,
@@ -35,16 +36,21 @@ CENTRE = np.array([0.01, -0.02, 0.15])
 RADIUS = 0.08
 
 
-class Balls(nn.Module):
+class Balls(Decoder):
     """Latent z_j = (centre [3], grey level) is a ball of `radius` at that centre, in that grey;
     its density ramps linearly from 0 (two cells outside) through GRID.level (on the sphere)
     upwards, scaled by `scale`. As in a NeRF decoder, an object is known by its latent alone."""
+
+    has_field = True
 
     def __init__(self, radius: float = RADIUS, scale: float = 1.0) -> None:
         super().__init__()
         self.register_buffer("lo", torch.tensor(LO, dtype=torch.float32))
         self.register_buffer("hi", torch.tensor(HI, dtype=torch.float32))
         self.radius, self.scale = radius, scale
+
+    def box(self) -> tuple[Tensor, Tensor]:
+        return self.lo, self.hi
 
     def query(self, points: Tensor, z: Tensor) -> tuple[Tensor, Tensor]:
         d = (points[:, None] - z[:, :, None, None, :3]).norm(dim=-1)  # [B, m, R, S]

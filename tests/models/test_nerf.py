@@ -90,18 +90,6 @@ def test_pixel_centres_follow_the_convention() -> None:
     assert torch.equal(pix[3], torch.tensor([0.5, 1.5]))  # row 1, col 0
 
 
-def test_hierarchical_samples_sorted_inside_and_dense_where_weight() -> None:
-    near, far = torch.zeros(3), torch.full((3,), 2.0)
-    t, deltas = nerf.stratified_samples(near, far, 10, perturb=False)
-    weights = torch.zeros(3, 10)
-    weights[:, 7] = 1.0
-    tt, dd = nerf.hierarchical_samples(t, weights, near, far, 20, perturb=False)
-    assert tt.shape == (3, 30) and (tt.diff(dim=-1) >= 0).all()
-    assert torch.allclose(dd.sum(-1), far - near)
-    inside = ((tt >= 1.4) & (tt <= 1.6)).sum(-1)
-    assert (inside >= 20).all()
-
-
 def test_positional_encoding_and_chunked() -> None:
     x = torch.rand(7, 3)
     pe = nerf.positional_encoding(x, 4)

@@ -85,6 +85,7 @@ class ProjectionEncoder:
         f = views * 3 * (res // 4) ** 2
         self.proj = np.random.default_rng(0).normal(size=(f, k)).astype(np.float32) / np.sqrt(f)
         self.calls: list[dict[str, np.ndarray]] = []
+        self.device, self.threads = "cpu", None
 
     def encode(self, images: np.ndarray, masks: np.ndarray, cameras: np.ndarray) -> np.ndarray:
         self.calls.append({"images": images.copy(), "masks": masks.copy()})

@@ -70,3 +70,44 @@ def test_state_features_flatten_keypoints_and_normalisation(encoder: ProjectionE
     mean, std = np.full(encoder.dim, 0.5, np.float32), np.full(encoder.dim, 2.0, np.float32)
     np.testing.assert_allclose(EncoderFeatures(encoder, mean, std)(obs), (raw - 0.5) / 2.0,
                                rtol=1e-6)
+
+
+def test_encoding_in_the_workers_gives_the_reference_forwards_latents() -> None:
+    """The fast path (each worker renders and encodes its own observation on one thread) sees
+    the same observations and gives the latents of the batched forward in this process."""
+    import torch
+
+    from nerfrl.models import build_encoder
+    from nerfrl.models.frozen import FrozenEncoder
+    from nerfrl.rl.ppo import featurized_vec_env
+    from tests.rl.conftest import OBJECTS, RES, V
+
+    torch.manual_seed(0)
+    net = build_encoder("image", {"objects": 2, "res": [RES, RES], "latent": 8, "cnn": "convnet",
+                                  "pool": "flatten", "enc_res": 0, "norm": "group"})  # fmt: skip
+    spec = {"env": "tiny", "objects": list(OBJECTS), "views": V, "res": [RES, RES]}
+    feats = EncoderFeatures(FrozenEncoder(net, spec), mean=np.full(16, 0.1, np.float32),
+                            std=np.full(16, 2.0, np.float32))  # fmt: skip
+    assert feats.in_workers and not EncoderFeatures(feats.encoder, mask_transform=np.logical_not
+                                                    ).in_workers  # fmt: skip
+    fn = partial(make_tiny, KEYS + ("keypoints",))
+    fast = featurized_vec_env(fn, feats, 2)
+    ref = EncodingVecEnv(make_vec_env(fn, 2), EncoderFeatures(feats.encoder, feats.mean,
+                                                              feats.std))  # fmt: skip
+    assert not isinstance(fast, EncodingVecEnv)
+    for venv in (fast, ref):
+        venv.seed(3)
+    np.testing.assert_allclose(fast.reset(), ref.reset(), rtol=1e-5, atol=1e-6)
+    rng = np.random.default_rng(1)
+    for _ in range(20):
+        act = rng.uniform(-1, 1, (2, 2)).astype(np.float32)
+        (za, ra, da, ia), (zb, rb, db, ib) = fast.step(act), ref.step(act)
+        np.testing.assert_allclose(za, zb, rtol=1e-5, atol=1e-6)
+        np.testing.assert_array_equal(ra, rb)
+        np.testing.assert_array_equal(da, db)
+        for i in np.flatnonzero(da):
+            np.testing.assert_allclose(ia[i]["terminal_observation"],
+                                       ib[i]["terminal_observation"], rtol=1e-5, atol=1e-6)
+    assert np.abs(za).max() > 1e-3
+    fast.close()
+    ref.close()

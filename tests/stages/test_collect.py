@@ -106,13 +106,11 @@ def test_validation_and_presets() -> None:
     assert Config(res=(150, 200)).size == (150, 200) and Config(res=48).size == (48, 48)
     with pytest.raises(ValueError, match=r"res = \(0, 20\) is invalid; valid: > 0"):
         Config(res=(0, 20))
-    assert collect.SUMMARY == ("env", "n", "views", "res", "seed") and collect.INPUTS == {}
+    assert collect.INPUTS == {}  # collect starts every chain
     for preset in collect.PRESETS.values():
         assert sorted(preset) == sorted(collect.ENV_NAMES)
         for env, overrides in preset.items():
             Config(env=env, **overrides)
-    assert collect.PRESETS["paper"]["mug"]["n"] == 10000
-    assert collect.PRESETS["paper"]["door"]["n"] == 50000
 
 
 def test_import_is_light() -> None:

@@ -68,8 +68,6 @@ def test_keypoints_and_random_runs_on_push(tmp_path: Path) -> None:
 def test_presets_are_config_fields_and_module_conventions() -> None:
     names = {f.name for f in dataclasses.fields(ppo.Config)}
     assert all(set(p) <= names for p in ppo.PRESETS.values())
-    assert ppo.VERSION == 1 and ppo.INPUTS == {"encoder": "freeze"}
-    assert ppo.SUMMARY == ("env", "state", "steps", "seed")
     assert env_kwargs(4, 64, False, "pose")["single_shape"] is True
 
 

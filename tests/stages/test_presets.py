@@ -29,3 +29,12 @@ def test_presets_override_fields_with_valid_values_only(name: str) -> None:
             assert value != defaults[field], f"{name} {preset}: {where} restates the default"
         for env in ENV_NAMES:  # builds, so every value passes the Config's range checks
             stage.make_config(preset, env=env)
+
+
+@pytest.mark.parametrize("name", list(stages.STAGES))
+def test_a_stages_summary_and_inputs_name_what_exists(name: str) -> None:
+    """`nerfrl ls` shows SUMMARY's parameters of every artifact, and INPUTS' stages build the
+    inputs: names that are no field or stage would break them."""
+    stage = stages.load(name)
+    assert set(stage.summary) <= stage.field_names, name
+    assert set(stage.inputs.values()) <= set(stages.STAGES), name

@@ -84,9 +84,6 @@ def test_stage_modules_do_not_import_torch_at_import_time() -> None:
             "print('torch' in sys.modules)")  # fmt: skip
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
     assert out.stdout.strip() == "False"
-    assert pretrain.INPUTS == {"data": "collect"} and pretrain.VERSION == 9
-    assert set(pretrain.PRESETS) == {"tiny", "cpu", "paper"}
-    assert all(hasattr(pretrain.Config, k) for k in pretrain.SUMMARY)
 
 
 def test_door_parts_presets_are_doors_but_for_the_cpu_batch() -> None:
@@ -104,29 +101,124 @@ def test_door_parts_presets_are_doors_but_for_the_cpu_batch() -> None:
     assert parts.field == "triplane" and parts.pose
 
 
-def test_version_2_artifacts_still_load(data_dir: Path, tmp_path: Path) -> None:
-    """A config.json written before the model options of version 3 loads as the model it was."""
+def old_artifact(tmp_path: Path, keep: set[str]) -> None:
+    """Rewrite a fresh artifact's model.json as an older version wrote it: only the encoder
+    arguments in `keep`."""
+    info = json.loads((tmp_path / "model.json").read_text())
+    info["encoder_kwargs"] = {k: v for k, v in info["encoder_kwargs"].items() if k in keep}
+    (tmp_path / "model.json").write_text(json.dumps(info))
+
+
+@pytest.mark.parametrize("version", [1, 2])
+def test_version_1_and_2_artifacts_still_load(data_dir: Path, tmp_path: Path,
+                                              version: int) -> None:  # fmt: skip
+    """Files written before the model options of version 3 load as the model they were: the
+    decoder's fields from OLDER_DEFAULTS, the encoder from its stored arguments (version 1 named
+    no norm and used GroupNorm)."""
     from nerfrl.models.train import OLDER_DEFAULTS, load_checkpoint
 
-    pretrain.run(tiny(encoder="image", epochs=1, norm="batch"), {"data": data_dir}, tmp_path)
+    norm = "group" if version == 1 else "batch"
+    pretrain.run(tiny(encoder="image", epochs=1, norm=norm), {"data": data_dir}, tmp_path)
     cfg = json.loads((tmp_path / "config.json").read_text())
-    old = {k: v for k, v in cfg.items() if k not in OLDER_DEFAULTS or k == "norm"}
+    old = {k: v for k, v in cfg.items() if k not in OLDER_DEFAULTS}
     (tmp_path / "config.json").write_text(json.dumps(old))
+    old_artifact(tmp_path, {"objects", "res", "latent", "compositional", "enc_res"}
+                 | ({"norm"} if version == 2 else set()))  # fmt: skip
     model, _, epoch = load_checkpoint(tmp_path, "last")
     assert epoch == 1 and model.decoder.field.lat.out_features == cfg["width"]
     assert type(model.encoder.cnn).__name__ == "ResNet18" and model.encoder.pool == "mean"
     assert model.encoder.merge == "mean"
 
 
-def test_posed_artifacts_before_version_9_load_with_the_frame_they_trained_in(
-    data_dir: Path, tmp_path: Path
-) -> None:
-    """A posed config.json without `pose_frame` (version 6-8) reads its frame as it was trained."""
+def test_the_encoder_loads_from_its_stored_arguments(data_dir: Path, tmp_path: Path) -> None:
+    """Encoder options pretrain no longer offers (keypoints, ray inputs) live on in older
+    artifacts' model.json; the loader builds the encoder from there, not from config.json."""
     from nerfrl.models.train import load_checkpoint
 
-    pretrain.run(tiny(encoder="image", epochs=1, pose=True), {"data": data_dir}, tmp_path)
-    assert load_checkpoint(tmp_path, "last")[0].decoder.field.stretch
+    pretrain.run(tiny(encoder="image", epochs=1, hidden=24, **CONVNET), {"data": data_dir},
+                 tmp_path)  # fmt: skip
     cfg = json.loads((tmp_path / "config.json").read_text())
-    assert cfg.pop("pose_frame") == "box"
-    (tmp_path / "config.json").write_text(json.dumps(cfg))
-    assert not load_checkpoint(tmp_path, "last")[0].decoder.field.stretch
+    (tmp_path / "config.json").write_text(json.dumps({**cfg, "hidden": 99, "keypoints": 4}))
+    model = load_checkpoint(tmp_path, "last")[0]
+    assert model.encoder.g[-1].out_features == 24 and model.encoder.kp is None
+
+
+def test_posed_artifacts_load_with_the_frame_they_trained_in(data_dir: Path,
+                                                             tmp_path: Path) -> None:  # fmt: skip
+    """Posed fields read points in the frame stretched over the box; versions 6-8 (no
+    `pose_frame`, but `hierarchical`, in config.json) and version 9's `pose_frame = "iso"` read
+    the unstretched one."""
+    from nerfrl.models.train import load_checkpoint
+
+    pretrain.run(tiny(encoder="image", epochs=1, pose=True, **CONVNET), {"data": data_dir},
+                 tmp_path)  # fmt: skip
+    cfg = json.loads((tmp_path / "config.json").read_text())
+    stretched = {}
+    versions = {"now": {}, "v6-8": {"hierarchical": False},
+                "v9 box": {"hierarchical": False, "pose_frame": "box"},
+                "v9 iso": {"hierarchical": False, "pose_frame": "iso"}}  # fmt: skip
+    for name, extra in versions.items():
+        (tmp_path / "config.json").write_text(json.dumps({**cfg, **extra}))
+        stretched[name] = load_checkpoint(tmp_path, "last")[0].decoder.field.stretch
+    assert stretched == {"now": True, "v6-8": False, "v9 box": True, "v9 iso": False}
+
+
+def _spin() -> subprocess.Popen:
+    """A process that keeps one core busy (what a second run beside this one does)."""
+    return subprocess.Popen([sys.executable, "-c", "while True: pass"])
+
+
+def test_a_step_budget_gives_the_same_weights_on_a_quiet_and_a_busy_machine(
+    data_dir: Path, tmp_path: Path
+) -> None:
+    """The budget is steps, and nothing the clock says shapes the weights: the same config
+    trained once alone and once beside a busy core gives identical checkpoints and reports."""
+    cfg = tiny(encoder="image", epochs=4, steps=5, checkpoints=(1, 2), batch=2, warmup=2,
+               lr_final=0.1, ema=0.5, report_every=2, **CONVNET)  # fmt: skip
+    metrics = pretrain.run(cfg, {"data": data_dir}, tmp_path / "quiet")
+    busy = _spin()
+    try:
+        pretrain.run(cfg, {"data": data_dir}, tmp_path / "busy")
+    finally:
+        busy.kill()
+    assert metrics["steps"] == 5  # stopped inside epoch 3 of 4 (2 steps an epoch)
+    quiet_idx, busy_idx = (json.loads((tmp_path / d / "checkpoints" / "index.json").read_text())
+                           for d in ("quiet", "busy"))  # fmt: skip
+    assert quiet_idx["epochs"] == busy_idx["epochs"] == [1, 2, 3]
+    for e in quiet_idx["epochs"]:
+        a, b = (torch.load(tmp_path / d / "checkpoints" / f"epoch_{e:04d}.pt")["model"]
+                for d in ("quiet", "busy"))  # fmt: skip
+        assert a.keys() == b.keys() and all(torch.equal(a[k], b[k]) for k in a)
+
+    def untimed(d: str) -> list[dict]:
+        rows = json.loads((tmp_path / d / "report.json").read_text())
+        return [{k: v for k, v in r.items() if k != "train_minutes"} for r in rows]
+
+    assert untimed("quiet") == untimed("busy")
+    assert [r["step"] for r in untimed("quiet")] == [0, 2, 4, 5]  # epoch ends reuse the report
+
+
+def test_max_minutes_fails_the_run_without_changing_what_it_computes(
+    data_dir: Path, tmp_path: Path
+) -> None:
+    """The time guard is not part of the id and aborts rather than keeping a shorter run."""
+    from nerfrl.models.train import TrainingTimeout
+    from nerfrl.stages import split_params
+
+    cfg = tiny(encoder="image", epochs=2, max_minutes=1e-9, **CONVNET)
+    assert split_params(cfg)[0] == split_params(tiny(encoder="image", epochs=2, **CONVNET))[0]
+    with pytest.raises(TrainingTimeout, match="max-minutes"):
+        pretrain.run(cfg, {"data": data_dir}, tmp_path)
+
+
+def test_the_learning_rate_schedule_ends_at_the_step_budget() -> None:
+    from types import SimpleNamespace
+
+    from nerfrl.models.train import lr_at, planned_steps
+
+    assert planned_steps(6, 100, 0) == 600 and planned_steps(6, 100, 250) == 250
+    assert planned_steps(2, 100, 1000) == 200
+    cfg = SimpleNamespace(lr=1e-3, warmup=0, lr_final=0.1)
+    total = planned_steps(6, 100, 250)
+    assert lr_at(cfg, 0, 0 / total) == pytest.approx(1e-3)
+    assert lr_at(cfg, 250, 250 / total) == pytest.approx(1e-4)

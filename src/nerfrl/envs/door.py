@@ -26,7 +26,7 @@ class DoorEnv(NerfrlEnv):
     objects: ClassVar[tuple[str, ...]] = ("door", "pusher")
     # The box ends 5 mm behind the panel: the cameras see only the front half, so density behind
     # the panel is never observed, and a box reaching 20 mm further let the field smear the
-    # panel back to its far side, semi-transparent (soft runs, README "Why a run stays soft").
+    # panel back to its far side, semi-transparent (see docs/representation.md).
     workspace: ClassVar = ((-0.27, -0.27, 0.0), (0.34, DOOR_HALF[1] + 0.005, 0.3))
     action_dim: ClassVar[int] = 3
     step_size: ClassVar[float] = 0.02

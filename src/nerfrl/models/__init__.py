@@ -8,7 +8,7 @@ from torch import Tensor, nn
 
 from nerfrl.errors import ConfigError
 from nerfrl.models.data import Batch, DataSpec
-from nerfrl.models.decoders import DECODERS, ContrastiveDecoder, ConvDecoder, NerfDecoder
+from nerfrl.models.decoders import DECODERS, ContrastiveDecoder, ConvDecoder, Decoder, NerfDecoder
 from nerfrl.models.decoders.nerf import NerfConfig
 from nerfrl.models.encoders import ENCODERS
 
@@ -27,8 +27,6 @@ class ModelConfig(NerfConfig, Protocol):
     cnn: str
     pool: str
     hidden: int
-    ray_inputs: bool
-    keypoints: int
     merge: str
     curl_view: int
 
@@ -76,12 +74,18 @@ def encoder_kwargs(cfg: ModelConfig, spec: DataSpec) -> dict[str, Any]:
         kw |= {"views": [cfg.curl_view], "use_masks": False}
     if cfg.encoder == "image":
         kw |= {"enc_res": cfg.enc_res, "norm": cfg.norm, "cnn": cfg.cnn, "pool": cfg.pool,
-               "hidden": cfg.hidden, "ray_inputs": cfg.ray_inputs, "keypoints": cfg.keypoints}
-        if cfg.merge != "mean":  # a mean encoder's stored arguments stay those of version 7
+               "hidden": cfg.hidden}
+        if cfg.merge != "mean":  # a mean encoder has no view count: its arguments name neither
             kw |= {"merge": cfg.merge, "n_views": len(kw.get("views", range(spec.views)))}
     else:
         kw |= {"workspace": field_box(spec, cfg.field_cube), "grid": cfg.grid}
     return kw
+
+
+def stored_encoder_kwargs(name: str, kwargs: dict[str, Any]) -> dict[str, Any]:
+    """An artifact's stored encoder arguments, completed: version-1 image encoders name no
+    `norm` and used GroupNorm."""
+    return {"norm": "group", **kwargs} if name == "image" else dict(kwargs)
 
 
 def build_encoder(name: str, kwargs: dict[str, Any]) -> nn.Module:
@@ -94,7 +98,7 @@ def build_encoder(name: str, kwargs: dict[str, Any]) -> nn.Module:
 class AutoEncoder(nn.Module):
     """An encoder and the decoder/objective that trains it."""
 
-    def __init__(self, encoder: nn.Module, decoder: nn.Module) -> None:
+    def __init__(self, encoder: nn.Module, decoder: Decoder) -> None:
         super().__init__()
         self.encoder, self.decoder = encoder, decoder
 
@@ -103,15 +107,18 @@ class AutoEncoder(nn.Module):
         return self.decoder.loss(self.encoder, batch)
 
 
-def build_model(cfg: ModelConfig, spec: DataSpec) -> AutoEncoder:
-    """Encoder + decoder for a pretrain config on data of `spec`."""
-    kw = encoder_kwargs(cfg, spec)
-    encoder = build_encoder(cfg.encoder, kw)
+def build_model(cfg: ModelConfig, spec: DataSpec,
+                encoder_kw: dict[str, Any] | None = None) -> AutoEncoder:
+    """Encoder + decoder for a pretrain config on data of `spec`; `encoder_kw`: the encoder's
+    stored constructor arguments in place of those `cfg` gives (an artifact's, when loading)."""
+    if encoder_kw is None:
+        encoder_kw = encoder_kwargs(cfg, spec)
+    encoder = build_encoder(cfg.encoder, encoder_kw)
     d = DECODERS[cfg.decoder]
     k = encoder.k
     if d.kind == "nerf":
         ws = [list(spec.workspace[0]), list(spec.workspace[1])]
-        decoder: nn.Module = NerfDecoder(k, spec.res, ws, cfg)
+        decoder: Decoder = NerfDecoder(k, spec.res, ws, cfg)
     elif d.kind == "conv":
         decoder = ConvDecoder(k, spec.res)
     else:
@@ -120,5 +127,6 @@ def build_model(cfg: ModelConfig, spec: DataSpec) -> AutoEncoder:
 
 
 __all__ = [
-    "AutoEncoder", "build_encoder", "build_model", "encoder_kwargs", "validate",
+    "AutoEncoder", "build_encoder", "build_model", "encoder_kwargs", "stored_encoder_kwargs",
+    "validate",
 ]  # fmt: skip

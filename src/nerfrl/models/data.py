@@ -1,7 +1,7 @@
-"""Dataset access: the Zarr group written by `collect` (README, "The artifact store"), split,
-batches. A dataset is held in memory when it fits, else streamed from Zarr through a bounded
-cache of decompressed chunks; both give the same arrays in the same batch order, so the choice
-never changes a result (it is not part of any id)."""
+"""Dataset access: the Zarr group written by `collect`, split, batches. A dataset is held in
+memory when it fits, else streamed from Zarr through a bounded cache of decompressed chunks;
+both give the same arrays in the same batch order, so the choice never changes a result (it is
+not part of any id)."""
 
 from __future__ import annotations
 

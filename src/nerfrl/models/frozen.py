@@ -11,7 +11,7 @@ import numpy as np
 import torch
 from torch import nn
 
-from nerfrl.models import build_encoder
+from nerfrl.models import build_encoder, stored_encoder_kwargs
 from nerfrl.models.encoders.resnet import fuse_batchnorm
 from nerfrl.models.records import EncoderInfo
 
@@ -26,16 +26,14 @@ class FrozenEncoder:
         fuse_batchnorm(self.encoder)
         self.spec = spec
         self.dim = int(encoder.m_lat * encoder.k)
+        self.threads: int | None = None  # None: every core this process may use
 
     @classmethod
     def load(cls, directory: Path, device: str = "cpu") -> FrozenEncoder:
         """From a `freeze` artifact: encoder.json (name, kwargs, spec) + encoder.pt (weights)."""
         directory = Path(directory)
         info = EncoderInfo.read(directory)
-        kwargs = info.kwargs
-        if info.encoder == "image":  # version-1 freezes predate `norm` and used GroupNorm
-            kwargs = {"norm": "group", **kwargs}
-        encoder = build_encoder(info.encoder, kwargs)
+        encoder = build_encoder(info.encoder, stored_encoder_kwargs(info.encoder, info.kwargs))
         state = torch.load(directory / "encoder.pt", map_location="cpu", weights_only=True)
         encoder.load_state_dict(state)
         return cls(encoder, info.spec, device)
@@ -47,13 +45,13 @@ class FrozenEncoder:
         """uint8 [N, V', H, W, 3], bool [N, V', m, H, W], float32 [N, V', 3, 4] -> float32 [N, D].
 
         Only the first `spec["views"]` views are used (extra perturbed views are ignored). On
-        CPU the forward pass uses every core, whatever the caller's thread setting (PPO keeps
-        its MLPs on one thread).
+        CPU the forward pass uses `threads` (default every core), whatever the caller's thread
+        setting (PPO keeps its MLPs on one thread).
         """
         v = int(self.spec["views"])
         before = torch.get_num_threads()
         if self.device.type == "cpu":
-            torch.set_num_threads(len(os.sched_getaffinity(0)))
+            torch.set_num_threads(self.threads or len(os.sched_getaffinity(0)))
         try:
             return self._encode(images, masks, cameras, v, chunk)
         finally:

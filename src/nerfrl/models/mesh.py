@@ -33,19 +33,10 @@ from skimage.measure import marching_cubes
 from torch import Tensor
 
 from nerfrl.models import nerf
+from nerfrl.models.decoders import Decoder
 
 COMPOSED = "composed"  # name of the composed scene's mesh in files and reports
 CAP = 1e-3  # cells between the box face and the cap of a solid it cuts
-
-
-class Field(Protocol):
-    """What extraction needs of a decoder (`NerfDecoder` is one): its workspace box and
-    `query(points [B, R, S, 3], z [B, m, k]) -> sigma [B, m, R, S], rgb [B, m, R, S, 3]`."""
-
-    lo: Tensor
-    hi: Tensor
-
-    def query(self, points: Tensor, z: Tensor) -> tuple[Tensor, Tensor]: ...
 
 
 class Solid(Protocol):
@@ -113,10 +104,10 @@ class Extraction:
 
 
 @torch.inference_mode()
-def field_values(field: Field, z: Tensor, points: np.ndarray,
+def field_values(field: Decoder, z: Tensor, points: np.ndarray,
                  chunk: int = 65536) -> tuple[np.ndarray, np.ndarray]:
     """Density sigma [m, P] and colour rgb [m, P, 3] of every latent of z [m, k] at world
-    points [P, 3], `chunk` points per field call."""
+    points [P, 3], `chunk` points per call of the decoder's field (`has_field`)."""
 
     def call(p: Tensor) -> Tensor:  # [n, 3] -> [n, m, 4]
         sigma, rgb = field.query(p[None, :, None], z[None])
@@ -124,7 +115,7 @@ def field_values(field: Field, z: Tensor, points: np.ndarray,
 
     if len(points) == 0:
         return np.zeros((z.shape[0], 0)), np.zeros((z.shape[0], 0, 3))
-    pts = torch.as_tensor(points, dtype=torch.float32, device=field.lo.device)
+    pts = torch.as_tensor(points, dtype=torch.float32, device=field.box()[0].device)
     out = nerf.chunked(call, chunk)(pts).float().cpu().numpy().transpose(1, 0, 2)
     return out[..., 0], out[..., 1:]
 
@@ -161,15 +152,15 @@ def _status(mesh: trimesh.Trimesh, occupied: np.ndarray) -> tuple[bool, str]:
     return True, "closed"
 
 
-def extract(field: Field, z: Tensor, objects: Sequence[str], res: int = 64,
+def extract(field: Decoder, z: Tensor, objects: Sequence[str], res: int = 64,
             level: float | None = None, chunk: int = 65536) -> Extraction:
     """Surfaces of one sample's latents z [m, k] (named `objects`, in latent order) on a res^3
     grid over the field's box, at `level` (default: the grid's ln 2 / h). Vertex colours are the
     field's rgb there (the composed colour for the composed scene)."""
     if len(objects) != z.shape[0]:
         raise ValueError(f"{len(objects)} object names for {z.shape[0]} latents")
-    grid = Grid(field.lo.detach().cpu().double().numpy(), field.hi.detach().cpu().double().numpy(),
-                res)
+    lo, hi = (x.detach().cpu().double().numpy() for x in field.box())
+    grid = Grid(lo, hi, res)
     level = grid.level if level is None else float(level)
     sigma = field_values(field, z, grid.points, chunk)[0].reshape(len(objects), res, res, res)
     fields = [*sigma, sigma.sum(0)]
@@ -245,7 +236,7 @@ def _mean(values: Sequence[float]) -> float:
     return float(np.mean(finite)) if finite else float("nan")
 
 
-def geometry_report(field: Field, latents: Tensor, scenes: Sequence[Mapping[str, Solid]],
+def geometry_report(field: Decoder, latents: Tensor, scenes: Sequence[Mapping[str, Solid]],
                     objects: Sequence[str], res: int = 64, level: float | None = None,
                     samples: int = 20000) -> dict[str, float]:
     """Geometric accuracy over held-out samples: latents [N, m, k] and each sample's ground truth
@@ -290,15 +281,11 @@ def write_meshes(extraction: Extraction, out_dir: Path) -> dict[str, dict[str, o
 
 
 def pixel_rays(camera: np.ndarray, h: int, w: int) -> tuple[np.ndarray, np.ndarray]:
-    """Rays through every pixel centre of an h x w image, row-major, for P = [M | p4] [3, 4]:
-    origins [h*w, 3] (the centre -M^-1 p4), unit directions [h*w, 3] (M^-1 (col, row, 1))."""
-    m = np.asarray(camera, np.float64)
-    m_inv = np.linalg.inv(m[:, :3])
-    rows, cols = np.meshgrid(np.arange(h) + 0.5, np.arange(w) + 0.5, indexing="ij")
-    pix = np.stack([cols.ravel(), rows.ravel(), np.ones(h * w)], 1)
-    dirs = pix @ m_inv.T
-    dirs /= np.linalg.norm(dirs, axis=1, keepdims=True)
-    return np.broadcast_to(-m_inv @ m[:, 3], dirs.shape), dirs
+    """Rays through every pixel centre of an h x w image, row-major, for P [3, 4] (in float64,
+    `nerf.pixel_centres` and `nerf.camera_rays`): origins [h*w, 3], unit directions [h*w, 3]."""
+    pix = nerf.pixel_centres(h, w).double()
+    origins, dirs = nerf.camera_rays(torch.as_tensor(np.asarray(camera, np.float64)), pix)
+    return origins.numpy(), dirs.numpy()
 
 
 def raycast(meshes: Sequence[trimesh.Trimesh], camera: np.ndarray, h: int,

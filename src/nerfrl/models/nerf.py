@@ -1,6 +1,6 @@
 """NeRF building blocks as pure tensor functions: rays, box clipping, samplers, encoding, rendering.
 
-Camera convention (README, "The artifact store"): P = K [R | t] maps world points to
+Camera convention (the one `collect` stores): P = K [R | t] maps world points to
 `depth * (col, row, 1)`; pixel (r, c) has its centre at (c + 0.5, r + 0.5). Rays are derived from
 P alone.
 """
@@ -82,42 +82,6 @@ def stratified_samples(
     )
     t = edges[..., :-1] + u * (edges[..., 1:] - edges[..., :-1])
     return t, edges[..., 1:] - edges[..., :-1]
-
-
-def deltas_from_samples(t: Tensor, near: Tensor, far: Tensor) -> Tensor:
-    """Interval lengths around sorted samples (edges at midpoints, clipped to [near, far]).
-
-    t: [R, n]; near, far: [R] -> [R, n], summing to far - near.
-    """
-    mid = 0.5 * (t[..., 1:] + t[..., :-1])
-    edges = torch.cat([near[..., None], mid, far[..., None]], -1)
-    return edges[..., 1:] - edges[..., :-1]
-
-
-def hierarchical_samples(
-    t: Tensor, weights: Tensor, near: Tensor, far: Tensor, n: int, perturb: bool = True
-) -> tuple[Tensor, Tensor]:
-    """Importance resampling from coarse weights (NeRF's sample_pdf), merged with the coarse ones.
-
-    t, weights: [R, S]; near, far: [R] -> t [R, S + n] sorted, deltas [R, S + n].
-    """
-    mid = 0.5 * (t[..., 1:] + t[..., :-1])
-    edges = torch.cat([near[..., None], mid, far[..., None]], -1)  # [R, S + 1]
-    pdf = (weights.detach() + 1e-5) / (weights.detach() + 1e-5).sum(-1, keepdim=True)
-    cdf = torch.cat([torch.zeros_like(pdf[..., :1]), pdf.cumsum(-1)], -1)
-    u = (
-        torch.rand((*t.shape[:-1], n), device=t.device)
-        if perturb
-        else torch.linspace(0.0, 1.0, n + 2, device=t.device)[1:-1].expand(*t.shape[:-1], n)
-    )
-    idx = torch.searchsorted(cdf.contiguous(), u.contiguous(), right=True)
-    idx = idx.clamp(1, cdf.shape[-1] - 1)
-    c0, c1 = cdf.gather(-1, idx - 1), cdf.gather(-1, idx)
-    e0, e1 = edges.gather(-1, idx - 1), edges.gather(-1, idx)
-    frac = (u - c0) / (c1 - c0).clamp_min(1e-8)
-    fine = e0 + frac * (e1 - e0)
-    merged, _ = torch.sort(torch.cat([t, fine.detach()], -1), -1)
-    return merged, deltas_from_samples(merged, near, far)
 
 
 def grow(masks: Tensor, radius: int) -> Tensor:

@@ -19,6 +19,8 @@ from torch import Tensor
 
 from nerfrl.models import nerf
 from nerfrl.models.data import Dataset
+from nerfrl.models.decoders import Decoder
+from nerfrl.models.probe import SPREAD, r2, ridge_predict, standardise
 
 Targets = dict[str, dict[str, np.ndarray]]  # object -> target name -> [N] values
 
@@ -64,34 +66,6 @@ def reconstruction_report(
     return out
 
 
-def r2(pred: np.ndarray, truth: np.ndarray) -> float:
-    """Coefficient of determination of one target (1: exact, 0: as good as its mean); NaN
-    without at least two samples to score."""
-    if len(truth) < 2:
-        return float("nan")
-    total = float(((truth - truth.mean()) ** 2).sum())
-    return float("nan") if total <= 1e-12 else 1.0 - float(((truth - pred) ** 2).sum()) / total
-
-
-def standardise(fit: np.ndarray, *others: np.ndarray) -> list[np.ndarray]:
-    """Scale features by the fit set's mean and std (a latent varying at 1e-6 still counts)."""
-    mu, sd = fit.mean(0), fit.std(0)
-    sd = np.where(sd > 1e-12, sd, 1.0)
-    return [(x - mu) / sd for x in (fit, *others)]
-
-
-def ridge_predict(
-    x: np.ndarray, y: np.ndarray, x_test: np.ndarray, alpha: float = 1.0
-) -> np.ndarray:
-    """Ridge regression (unshrunk intercept) on standardised features. y: [N, d]."""
-    a, t = standardise(x, x_test)
-    a, t = np.c_[a, np.ones(len(a))], np.c_[t, np.ones(len(t))]
-    reg = alpha * np.eye(a.shape[1])
-    reg[-1, -1] = 0.0
-    w = np.linalg.solve(a.T @ a + reg, a.T @ y)
-    return t @ w
-
-
 def knn_predict(x: np.ndarray, y: np.ndarray, x_test: np.ndarray, k: int = 5) -> np.ndarray:
     """Mean target of the k nearest fit samples (Euclidean, standardised features)."""
     a, t = standardise(x, x_test)
@@ -107,7 +81,7 @@ def mlp_predict(
     standardised features and targets: a nonlinear probe that, unlike kNN, can ignore latent
     dimensions that carry nothing."""
     a, t = (torch.from_numpy(v).float() for v in standardise(x, x_test))
-    mu, sd = y.mean(0), np.where(y.std(0) > 1e-12, y.std(0), 1.0)
+    mu, sd = y.mean(0), np.where(y.std(0) > SPREAD, y.std(0), 1.0)
     target = torch.from_numpy((y - mu) / sd).float()
     gen = torch.Generator().manual_seed(0)
     dims = [a.shape[1], hidden, hidden, target.shape[1]]
@@ -287,7 +261,7 @@ class Reporter:
         return {f"error_share_{name}": float(err[self.region_owner == j].sum()) / total
                 for name, j in owners.items()}  # fmt: skip
 
-    def geometry(self, field: torch.nn.Module, z: Tensor) -> dict[str, float]:
+    def geometry(self, field: Decoder, z: Tensor) -> dict[str, float]:
         """Volumetric IoU, Chamfer and centroid error (mm) of each latent's surface against the
         simulator's geometry (models.mesh.geometry_report) on the first geometry samples."""
         from nerfrl.envs.geometry import merged
@@ -317,7 +291,7 @@ class Reporter:
                 out |= self.baselines
                 out["psnr_region_gain"] = out["psnr_region"] - out["mean_psnr_region"]
                 out |= self.error_shares(pred)
-                if self.solids and hasattr(dec, "query"):
+                if self.solids and dec.has_field:
                     out |= self.geometry(dec, z[: len(self.solids)])
             if self.targets is not None:
                 out |= self.probes(model.encoder, device)
@@ -325,9 +299,10 @@ class Reporter:
         finally:
             model.train(was)
 
-    def _render(self, dec: torch.nn.Module, z: Tensor, device: torch.device | str) -> Tensor:
+    def _render(self, dec: Decoder, z: Tensor, device: torch.device | str) -> Tensor:
+        """The fixed pixels [B, V, 2P, 3] as `dec` draws them: its rays alone where it can."""
         b, v, p = self.pixels.shape
-        if hasattr(dec, "render_rays"):
+        if dec.renders_rays:
             zz = z.repeat_interleave(v, 0)
             o, d = self.origins.to(device), self.dirs.to(device)
             step = max(1, 4096 // p)

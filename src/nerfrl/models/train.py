@@ -17,23 +17,36 @@ import torch
 from PIL import Image
 from torch import Tensor
 
-from nerfrl.errors import ConfigError, check_device
-from nerfrl.models import AutoEncoder, ModelConfig, build_model, encoder_kwargs
+from nerfrl.errors import ConfigError, UserError, check_device
+from nerfrl.models import (
+    AutoEncoder,
+    ModelConfig,
+    build_model,
+    encoder_kwargs,
+    stored_encoder_kwargs,
+)
 from nerfrl.models.averaging import move_toward
 from nerfrl.models.data import Batch, Dataset, epoch_batches, prefetch, split, to_batch
 
-# Model fields older pretrain artifacts predate, with the values those artifacts were built with
-# (version 1 had no `norm` and used GroupNorm; version 3 added the rest, 5 the field's kind, 6
-# its pose, 7 keypoints, loss views and the learning-rate decay, 8 the view merge).
+# Decoder fields older pretrain artifacts predate, with the values those artifacts were built
+# with (the pretrain version that added them on each line). Encoders are rebuilt from the
+# constructor arguments stored in model.json, so their fields need no defaults here.
 OLDER_DEFAULTS: dict[str, Any] = {
-    "norm": "group", "cnn": "resnet18", "pool": "mean", "hidden": 256, "condition": "input",
-    "sigma_bias": -3.0, "rgb_bias": -3.0, "balance": "pixels", "mask_weight": 0.0, "embed": 0,
-    "field": "mlp", "plane_res": 32, "plane_channels": 16, "ray_inputs": False,  # version 5
+    "condition": "input", "sigma_bias": -3.0, "rgb_bias": -3.0, "balance": "pixels",
+    "mask_weight": 0.0, "embed": 0,  # version 3
+    "field": "mlp", "plane_res": 32, "plane_channels": 16,  # version 5
     "pose": False,  # version 6
-    "loss_views": 1, "keypoints": 0, "lr_final": 1.0,  # version 7
-    "merge": "mean",  # version 8
-    "pose_frame": "iso",  # version 9
 }  # fmt: skip
+
+
+def stretched_pose_frame(saved: dict[str, Any]) -> bool:
+    """Whether a posed artifact's field reads points in the frame stretched over the box, from
+    its config.json: version 9 names its `pose_frame`; versions 6-8 predate the field and read
+    the unstretched frame; from version 10 the Config has neither `pose_frame` nor
+    `hierarchical` (which every earlier config.json holds), and the frame is stretched."""
+    if "pose_frame" in saved:
+        return saved["pose_frame"] == "box"
+    return "hierarchical" not in saved
 
 
 # The report's numbers shown in progress lines and repeated for the untrained encoder.
@@ -72,7 +85,7 @@ def evaluate(model: AutoEncoder, batch: Batch) -> tuple[dict[str, float], dict[s
             return {f"val_{k}": v for k, v in metrics.items()}, {}
         z = model.encoder(batch.images, batch.masks, batch.cameras)
         images = {"recon": dec.reconstruct(z, batch.cameras).float().clamp(0, 1)}
-        if hasattr(dec, "render_objects") and z.shape[1] > 1:
+        if dec.renders_objects and z.shape[1] > 1:
             images["objects"] = dec.render_objects(z, batch.cameras).float().clamp(0, 1)
         return {}, images
     finally:
@@ -115,42 +128,51 @@ def plot_loss(path: Path, steps: list[int], losses: list[float]) -> None:
 
 def plot_quality(path: Path, rows: list[dict[str, float]]) -> None:
     """Time to quality: loss-region PSNR gain over the mean image, each object's mean MLP probe
-    R^2 (held-out episodes) and each object's share of the region's error against minutes."""
+    R^2 (held-out episodes) and each object's share of the region's error against steps."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    minutes = [r["train_minutes"] for r in rows]
+    steps = [r["step"] for r in rows]
     fig, axes = plt.subplots(1, 3, figsize=(13, 3.2))
     if "psnr_region_gain" in rows[0]:
-        axes[0].plot(minutes, [r["psnr_region_gain"] for r in rows], "o-", ms=3)
+        axes[0].plot(steps, [r["psnr_region_gain"] for r in rows], "o-", ms=3)
         axes[0].axhline(0, color="grey", lw=0.8, ls="--")
-    axes[0].set(xlabel="training minutes", ylabel="loss-region PSNR - mean image (dB)")
+    axes[0].set(xlabel="step", ylabel="loss-region PSNR - mean image (dB)")
     probe = "mlp" if any(k.startswith("mlp_") for k in rows[0]) else "linear"
     objects = sorted({k.split("_")[1] for k in rows[0] if k.startswith(f"{probe}_")} - {"r2"})
     for obj in objects:
         keys = [k for k in rows[0] if k.startswith(f"{probe}_{obj}_")]
         mean = [float(np.mean([max(r[k], -1.0) for k in keys])) for r in rows]
         names = ", ".join(k.split("_", 2)[2] for k in keys)
-        axes[1].plot(minutes, mean, "o-", ms=3, label=f"{obj} ({names})")
-    axes[1].set(xlabel="training minutes", ylabel=f"{probe} probe R^2, mean per object")
+        axes[1].plot(steps, mean, "o-", ms=3, label=f"{obj} ({names})")
+    axes[1].set(xlabel="step", ylabel=f"{probe} probe R^2, mean per object")
     axes[1].set_ylim(-1, 1)
     if objects:
         axes[1].legend(fontsize=7)
     shares = [k for k in rows[0] if k.startswith("error_share_")]
     for k in shares:
-        axes[2].plot(minutes, [r[k] for r in rows], "o-", ms=3, label=k[len("error_share_"):])
+        axes[2].plot(steps, [r[k] for r in rows], "o-", ms=3, label=k[len("error_share_"):])
     ious = [k for k in rows[0] if k.startswith("iou_") and k != "iou_mean"]
     for k in ious:
-        axes[2].plot(minutes, [r[k] for r in rows], "s--", ms=3, label=f"IoU {k[4:]}")
-    axes[2].set(xlabel="training minutes", ylabel="share of the region's error; IoU")
+        axes[2].plot(steps, [r[k] for r in rows], "s--", ms=3, label=f"IoU {k[4:]}")
+    axes[2].set(xlabel="step", ylabel="share of the region's error; IoU")
     axes[2].set_ylim(0, 1)
     if shares or ious:
         axes[2].legend(fontsize=7)
     fig.tight_layout()
     fig.savefig(path, dpi=120)
     plt.close(fig)
+
+
+class TrainingTimeout(UserError):
+    """A run outlasted its --max-minutes guard: it fails rather than keep a shortened result."""
+
+
+def planned_steps(epochs: int, per_epoch: int, steps: int) -> int:
+    """The optimiser steps a run will take: every epoch's, or `steps` when that comes first."""
+    return min(epochs * per_epoch, steps) if steps > 0 else epochs * per_epoch
 
 
 def lr_at(cfg: Any, step: int, progress: float = 0.0) -> float:
@@ -186,7 +208,9 @@ def train(cfg: Any, ds: Dataset, out_dir: Path, progress: bool = True) -> dict[s
     checkpoints/epoch_XXXX.pt + index.json, model.json, loss.csv/json/png, grids/epoch_XXXX.png,
     report.json/quality.png (the representation report at epoch 0, every `report_every` steps
     and every kept epoch). epochs=0 keeps the untrained encoder as the only checkpoint;
-    minutes > 0 stops once that much training time is spent, keeping the epoch it stopped in.
+    steps > 0 stops after that many optimiser steps, keeping the epoch it stopped in. Nothing
+    here reads the clock to decide what to compute, so one config gives one set of weights;
+    max_minutes > 0 only aborts (TrainingTimeout, no artifact) a run that outlasts it.
     """
     from nerfrl.models.report import Reporter
 
@@ -204,7 +228,7 @@ def train(cfg: Any, ds: Dataset, out_dir: Path, progress: bool = True) -> dict[s
     dtype = torch.bfloat16 if amp and torch.cuda.is_bf16_supported() else torch.float16
     scaler = torch.amp.GradScaler("cuda", enabled=amp and dtype == torch.float16)
     reporter = Reporter(ds, train_idx, val_idx, samples=cfg.val_samples, seed=cfg.seed,
-                        geometry=cfg.report_geometry if hasattr(model.decoder, "query") else 0)
+                        geometry=cfg.report_geometry if model.decoder.has_field else 0)
     grid_batch = to_batch(ds, reporter.pick[:3], device)
     ckpt_dir, grid_dir = out_dir / "checkpoints", out_dir / "grids"
     ckpt_dir.mkdir(parents=True)
@@ -242,13 +266,8 @@ def train(cfg: Any, ds: Dataset, out_dir: Path, progress: bool = True) -> dict[s
         images = evaluate(average.model, grid_batch)[1]
         save_grid(grid_dir / f"epoch_{epoch:04d}.png", grid_batch, images)
 
-    def out_of_time() -> bool:
-        return cfg.minutes > 0 and train_s >= 60 * cfg.minutes
-
-    def done_fraction() -> float:
-        """How far training is: by steps, or by time when a time limit comes first."""
-        by_time = train_s / (60 * cfg.minutes) if cfg.minutes > 0 else 0.0
-        return max(step / max(1, cfg.epochs * per_epoch), by_time)
+    def budget_spent() -> bool:
+        return 0 < cfg.steps <= step
 
     untrained = report(0)
     if cfg.epochs == 0:
@@ -257,14 +276,15 @@ def train(cfg: Any, ds: Dataset, out_dir: Path, progress: bool = True) -> dict[s
 
     with progress_bar(disable=not progress, transient=True) as bar:
         per_epoch = -(-len(train_idx) // cfg.batch)
-        task = bar.add_task(f"pretrain {cfg.encoder}+{cfg.decoder}", total=cfg.epochs * per_epoch)
+        total = planned_steps(cfg.epochs, per_epoch, cfg.steps)
+        task = bar.add_task(f"pretrain {cfg.encoder}+{cfg.decoder}", total=total)
         for epoch in range(1, cfg.epochs + 1):
             batches = [idx for idx in epoch_batches(train_idx, cfg.batch, rng)
                        if len(idx) > 1 or model.decoder.reconstructs]  # InfoNCE needs negatives
             for _, batch in prefetch(batches, lambda idx: to_batch(ds, idx)):
                 t_step = time.perf_counter()
                 for group in opt.param_groups:
-                    group["lr"] = lr_at(cfg, step, done_fraction())
+                    group["lr"] = lr_at(cfg, step, step / max(1, total))
                 batch = batch.to(device)
                 with torch.autocast(device.type, dtype=dtype, enabled=amp):
                     loss, _ = model.loss(batch)
@@ -280,11 +300,14 @@ def train(cfg: Any, ds: Dataset, out_dir: Path, progress: bool = True) -> dict[s
                 bar.advance(task)
                 if cfg.report_every > 0 and step % cfg.report_every == 0:
                     report(step / per_epoch)
-                if out_of_time():
+                if cfg.max_minutes > 0 and train_s > 60 * cfg.max_minutes:
+                    raise TrainingTimeout(f"pretrain passed --max-minutes {cfg.max_minutes:g} at "
+                                          f"step {step} of {total}; no artifact was written")
+                if budget_spent():
                     break
-            if epoch in wanted or out_of_time():
+            if epoch in wanted or budget_spent():
                 keep(epoch, report(epoch) if rows[-1]["step"] != step else rows[-1])
-            if out_of_time():
+            if budget_spent():
                 break
     key, sign = ("psnr_region", 1.0) if model.decoder.reconstructs else ("val_infonce", -1.0)
     if key not in untrained:  # no held-out reconstructions (contrastive) nor probes
@@ -344,7 +367,10 @@ def load_checkpoint(pretrain_dir: Path, which: str = "best") -> tuple[AutoEncode
                        "res": tuple(info["spec"]["res"])})  # fmt: skip
     saved = json.loads((pretrain_dir / "config.json").read_text())
     cfg = SimpleNamespace(**{**OLDER_DEFAULTS, **saved})
-    model = build_model(cfg, spec)  # type: ignore[arg-type]
+    encoder_kw = stored_encoder_kwargs(info["encoder"], info["encoder_kwargs"])
+    model = build_model(cfg, spec, encoder_kw)  # type: ignore[arg-type]
+    if cfg.pose and not stretched_pose_frame(saved):
+        model.decoder.field.stretch = False
     state = torch.load(pretrain_dir / "checkpoints" / f"epoch_{epoch:04d}.pt", map_location="cpu")
     model.load_state_dict(state["model"])
     return model.eval(), info, epoch

@@ -30,7 +30,7 @@ from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv, VecEnv
 
 from nerfrl.errors import ConfigError
 from nerfrl.rl.evaluate import EVAL_SEED_BASE, Act, Summary, random_actor, run_episodes
-from nerfrl.rl.wrapper import EncodingVecEnv, Featurizer
+from nerfrl.rl.wrapper import EncodingVecEnv, FeaturizedEnv, Featurizer
 
 EnvFn = Callable[[], gym.Env]
 TRAIN_SEED_STRIDE = 1000
@@ -62,6 +62,29 @@ def make_vec_env(env_fn: EnvFn, n_envs: int, start_method: str = "forkserver") -
     if n_envs == 1:
         return DummyVecEnv([env_fn])
     return SubprocVecEnv([env_fn] * n_envs, start_method=start_method)
+
+
+@dataclass(frozen=True)
+class FeaturizedEnvFn:
+    """Picklable maker of one environment that computes its own features on one torch thread
+    (the worker's core), for featurizers whose `in_workers` says so."""
+
+    env_fn: EnvFn
+    featurizer: Featurizer
+
+    def __call__(self) -> gym.Env:
+        import torch
+
+        torch.set_num_threads(1)
+        return FeaturizedEnv(self.env_fn(), self.featurizer.on_one_thread())
+
+
+def featurized_vec_env(env_fn: EnvFn, featurizer: Featurizer, n_envs: int) -> VecEnv:
+    """n_envs environments whose observations are features: computed in each worker where the
+    featurizer asks for it, else batched in this process (`EncodingVecEnv`)."""
+    if featurizer.in_workers:
+        return make_vec_env(FeaturizedEnvFn(env_fn, featurizer), n_envs)
+    return EncodingVecEnv(make_vec_env(env_fn, n_envs), featurizer)
 
 
 @dataclass(frozen=True)
@@ -231,8 +254,8 @@ def train(
     t0 = time.perf_counter()
     ckpt_dir = out_dir / "checkpoints"
     ckpt_dir.mkdir(parents=True, exist_ok=True)
-    venv = EncodingVecEnv(make_vec_env(env_fn, n_envs), featurizer)
-    eval_env = EncodingVecEnv(make_vec_env(env_fn, n_envs), featurizer)
+    venv = featurized_vec_env(env_fn, featurizer, n_envs)
+    eval_env = featurized_vec_env(env_fn, featurizer, n_envs)
     bar = _Progress(s.steps, progress)
     try:
         with one_torch_thread():

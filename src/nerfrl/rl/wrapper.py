@@ -26,6 +26,8 @@ class Encoder(Protocol):
 
     dim: int
     spec: dict[str, Any]
+    threads: int | None
+    device: Any
 
     def encode(self, images: np.ndarray, masks: np.ndarray, cameras: np.ndarray) -> np.ndarray:
         """uint8 [N,V,H,W,3], bool [N,V,m,H,W], float32 [N,V,3,4] -> float32 [N, dim]."""
@@ -38,6 +40,15 @@ class Featurizer(Protocol):
 
     dim: int
     keys: tuple[str, ...]
+
+    @property
+    def in_workers(self) -> bool:
+        """Whether each environment worker should compute its own features (`FeaturizedEnv`)."""
+        ...
+
+    def on_one_thread(self) -> Featurizer:
+        """This featurizer computing on one thread (in a worker, beside the others)."""
+        ...
 
     def __call__(self, obs: Obs) -> np.ndarray:
         """Batched raw observation (each entry [N, ...]) -> float32 [N, dim]."""
@@ -54,6 +65,13 @@ class StateFeatures:
     @property
     def keys(self) -> tuple[str, ...]:
         return (self.key,)
+
+    @property
+    def in_workers(self) -> bool:
+        return False  # a copy of a few numbers: cheaper than anything a worker could save
+
+    def on_one_thread(self) -> StateFeatures:
+        return self
 
     def __call__(self, obs: Obs) -> np.ndarray:
         x = np.asarray(obs[self.key], dtype=np.float32)
@@ -79,6 +97,18 @@ class EncoderFeatures:
     def dim(self) -> int:
         return int(self.encoder.dim)
 
+    @property
+    def in_workers(self) -> bool:
+        """On CPU, yes: n_envs single-observation forwards side by side in the workers, each on
+        one thread, beat one batched forward in the main process while the workers wait, and
+        the pipes carry latents instead of images. Not with a mask transform (evaluation keeps
+        the masks it showed the encoder) nor on CUDA (one batched forward on the GPU)."""
+        return self.mask_transform is None and str(self.encoder.device) == "cpu"
+
+    def on_one_thread(self) -> EncoderFeatures:
+        self.encoder.threads = 1
+        return self
+
     def __call__(self, obs: Obs) -> np.ndarray:
         masks = obs["masks"]
         if self.mask_transform is not None:
@@ -89,6 +119,20 @@ class EncoderFeatures:
         if self.mean is not None and self.std is not None:
             z = (z - self.mean) / np.maximum(self.std, 1e-6)
         return z.astype(np.float32, copy=False)
+
+
+class FeaturizedEnv(gym.ObservationWrapper):
+    """One environment whose observations are already its features: run in an environment
+    worker, it renders and encodes there, on the worker's own core."""
+
+    def __init__(self, env: gym.Env, featurizer: Featurizer) -> None:
+        super().__init__(env)
+        self.featurizer = featurizer
+        self.observation_space = gym.spaces.Box(-np.inf, np.inf, (featurizer.dim,), np.float32)
+
+    def observation(self, observation: Obs) -> np.ndarray:
+        batch = {k: np.asarray(observation[k])[None] for k in self.featurizer.keys}
+        return self.featurizer(batch)[0]
 
 
 def _stack(obs_list: list[Obs]) -> Obs:

@@ -14,16 +14,17 @@ from __future__ import annotations
 
 import dataclasses
 import importlib
-from collections.abc import Mapping
+import types
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from types import ModuleType
-from typing import Any
+from typing import Any, Union, get_args, get_origin, get_type_hints
 
 from nerfrl.errors import ConfigError
 from nerfrl.store import Artifact, BuildResult, Store
 
-__all__ = ["STAGES", "ConfigError", "Stage", "load", "register", "split_params"]
+__all__ = ["STAGES", "ConfigError", "Resolved", "Stage", "load", "register", "split_params"]
 
 # One line per stage. A new stage is one new module plus one line here.
 STAGES: dict[str, str] = {
@@ -37,7 +38,7 @@ STAGES: dict[str, str] = {
 }
 
 # Fields that choose *how* a result is computed, never *what* it is: recorded, not hashed.
-RUNTIME_FIELDS = frozenset({"device", "workers", "loader", "cache_mb"})
+RUNTIME_FIELDS = frozenset({"device", "workers", "loader", "cache_mb", "max_minutes"})
 
 
 @dataclass(frozen=True)
@@ -74,26 +75,39 @@ class Stage:
 
         ``None`` overrides mean "not given on the command line" and are dropped.
         """
-        values: dict[str, Any] = {}
+        return self.resolve(preset, env, [("flag", overrides)]).cfg
+
+    def resolve(
+        self,
+        preset: str | None,
+        env: str | None,
+        layers: Sequence[tuple[str, Mapping[str, Any]]] = (),
+    ) -> Resolved:
+        """The config of `preset` (its per-env entry for `env` on top) with `layers` applied in
+        order, each (source name, values; None: not given), and which layer set each value."""
+        chosen: dict[str, tuple[Any, str]] = {}
         if preset is not None:
             if preset not in self.presets:
                 raise ConfigError(
                     f"unknown preset {preset!r} for {self.name}; valid: {', '.join(self.presets)}"
                 )
             entry = self.presets[preset]
-            for key, value in entry.items():
-                if isinstance(value, Mapping):  # a per-env block
-                    if key == env:
-                        values.update(value)
-                else:
-                    values[key] = value
-        values.update({k: v for k, v in overrides.items() if v is not None})
+            chosen |= {k: (v, f"preset {preset}") for k, v in entry.items()
+                       if not isinstance(v, Mapping)}  # fmt: skip
+            if env is not None and isinstance(entry.get(env), Mapping):
+                chosen |= {k: (v, f"preset {preset}:{env}") for k, v in entry[env].items()}
+        for source, values in layers:
+            chosen |= {k: (v, source) for k, v in values.items() if v is not None}
         if env is not None and "env" in self.field_names:
-            values["env"] = env
-        unknown = set(values) - self.field_names
+            chosen["env"] = (env, "env")
+        unknown = set(chosen) - self.field_names
         if unknown:
-            raise ConfigError(f"{self.name} has no parameter {', '.join(sorted(unknown))}")
-        return self.config(**values)
+            name = sorted(unknown)[0]
+            raise ConfigError(f"{self.name} has no parameter {name!r} (set by "
+                              f"{chosen[name][1]}); valid: {', '.join(sorted(self.field_names))}")
+        hints = get_type_hints(self.config)
+        values = {k: typed(f"{self.name}: {k}", v, hints[k], src) for k, (v, src) in chosen.items()}
+        return Resolved(self.config(**values), {k: src for k, (_, src) in chosen.items()})
 
     @property
     def field_names(self) -> set[str]:
@@ -125,6 +139,76 @@ class Stage:
             extra={**derived, **dict(extra or {})},
             resumable=bool(getattr(self.module, "RESUMABLE", False)),
         )
+
+
+@dataclass(frozen=True)
+class Resolved:
+    """A built config and, for each field a preset, file or flag set, the layer that set it."""
+
+    cfg: Any
+    sources: dict[str, str]
+
+    def lines(self, only_set: bool = False) -> list[str]:
+        """`name = value  [source]` per field (the Config default's source is "default")."""
+        rows = [(f.name, getattr(self.cfg, f.name), self.sources.get(f.name, "default"))
+                for f in dataclasses.fields(self.cfg)
+                if not only_set or f.name in self.sources]  # fmt: skip
+        width = max((len(n) for n, _, _ in rows), default=0)
+        return [f"{n:<{width}} = {v!r}  # {src}" for n, v, src in rows]
+
+
+def typed(where: str, value: Any, hint: Any, source: str = "") -> Any:
+    """`value` as the field type `hint` wants it (lists become tuples, ints floats), or a
+    ConfigError naming the field, the value, where it came from and the type expected."""
+    ok, out = _convert(value, hint)
+    if not ok:
+        src = f" (from {source})" if source else ""
+        raise ConfigError(f"{where} = {value!r}{src} is not {_describe(hint)}")
+    return out
+
+
+def _convert(value: Any, hint: Any) -> tuple[bool, Any]:
+    origin, args = get_origin(hint), get_args(hint)
+    if origin in (Union, types.UnionType):
+        for a in args:
+            ok, out = _convert(value, a)
+            if ok:
+                return True, out
+        return False, None
+    if hint is type(None):
+        return value is None, None
+    if hint is Any:
+        return True, value
+    if hint is bool:
+        return isinstance(value, bool), value
+    if hint is int:
+        return isinstance(value, int) and not isinstance(value, bool), value
+    if hint is float:
+        ok = isinstance(value, int | float) and not isinstance(value, bool)
+        return ok, float(value) if ok else None
+    if hint is str:
+        return isinstance(value, str), value
+    if origin is tuple:
+        if not isinstance(value, list | tuple):
+            return False, None
+        elems = [args[0]] * len(value) if len(args) == 2 and args[1] is Ellipsis else list(args)
+        if len(elems) != len(value):
+            return False, None
+        pairs = [_convert(v, a) for v, a in zip(value, elems, strict=True)]
+        return all(ok for ok, _ in pairs), tuple(out for _, out in pairs)
+    return True, value  # a type this checker does not know: the Config's own checks decide
+
+
+def _describe(hint: Any) -> str:
+    origin, args = get_origin(hint), get_args(hint)
+    if origin in (Union, types.UnionType):
+        return " or ".join(_describe(a) for a in args)
+    if origin is tuple:
+        inner = _describe(args[0])
+        return f"a list of {inner.removeprefix('an ').removeprefix('a ')}s"
+    names = {bool: "true or false", int: "an integer", float: "a number", str: "a string",
+             type(None): "none"}  # fmt: skip
+    return names.get(hint, getattr(hint, "__name__", str(hint)))
 
 
 def split_params(cfg: Any) -> tuple[dict[str, Any], dict[str, Any]]:

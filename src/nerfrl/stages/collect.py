@@ -25,9 +25,7 @@ from nerfrl.names import ENV_NAMES
 if TYPE_CHECKING:
     import numpy as np
 
-# 3: door's box ends 5 mm behind the panel (was 20); 2: push restarts every 25 steps (was: when
-# the box fell off, ~48 steps)
-VERSION = 3
+VERSION = 3  # bumped whenever one config would now build a different artifact
 INPUTS: dict[str, str] = {}
 RESUMABLE = True  # finished shards of a killed run are reused by the next run of the same id
 SUMMARY = ("env", "n", "views", "res", "seed")
@@ -62,16 +60,16 @@ class Config:
 # Paper sizes: 10,000 mug and 50,000 door configurations (App. D); the pushing data set of the
 # compositional-NeRF preprint is not sized in the paper, 50,000 like door.
 PRESETS: dict[str, dict[str, dict[str, Any]]] = {
-    "tiny": {"mug": {"n": 32}, "push": {"n": 32}, "door": {"n": 32}},
-    # what the `cpu` pretrain preset sees in its 30-45 minutes (~2 epochs), with room to hold
-    # out a few hundred episodes for the representation report
-    "cpu": {"mug": {"n": 4000}, "push": {"n": 8000}, "door": {"n": 8000}},
+    "tiny": {"mug": {"n": 32}, "push": {"n": 32}, "door": {"n": 32}, "door-parts": {"n": 32}},
+    # about what the `cpu` pretrain preset's step budget sees (door: ~5 epochs of 12 scenes a
+    # step), with room to hold out a few hundred episodes for the representation report
+    "cpu": {"mug": {"n": 4000}, "push": {"n": 8000}, "door": {"n": 8000},
+            "door-parts": {"n": 8000}},
     # the authors' renders: 180 x 180 (mug), 150 x 200 (push, door)
     "paper": {"mug": {"n": 10000, "res": 180}, "push": {"n": 50000, "res": (150, 200)},
-              "door": {"n": 50000, "res": (150, 200)}},
+              "door": {"n": 50000, "res": (150, 200)},
+              "door-parts": {"n": 50000, "res": (150, 200)}},
 }
-for _sizes in PRESETS.values():  # door-parts is door's scene with one more object
-    _sizes["door-parts"] = _sizes["door"]
 
 
 Job = tuple[dict[str, Any], int, int]  # (config as a dict, shard index, samples)

@@ -22,7 +22,7 @@ if TYPE_CHECKING:
 
     from nerfrl.models.records import EncoderInfo
 
-VERSION = 4  # 4: one method frozen at several epochs: a curve per epoch
+VERSION = 4  # bumped whenever one config would now build a different artifact
 INPUTS: dict[str, str] = {"runs": "ppo"}
 """A variable number of ppo artifacts, passed as inputs "runs.0", "runs.1", ..."""
 SUMMARY = ("confidence",)

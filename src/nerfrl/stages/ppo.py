@@ -8,6 +8,7 @@ ppo.json (rl.policy.PolicyInfo: config, method label, encoder names and spec, fe
 from __future__ import annotations
 
 import json
+from collections.abc import Mapping
 from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Any
@@ -15,7 +16,7 @@ from typing import Any
 from nerfrl.errors import ConfigError, as_res, check_fields
 from nerfrl.names import ENV_NAMES, STATES
 
-VERSION = 1
+VERSION = 2  # 2: on CPU the encoder runs in the env workers (latents equal to ~1e-7)
 INPUTS: dict[str, str] = {"encoder": "freeze"}
 """The encoder slot is optional: state runs (cfg.state set) get no inputs."""
 SUMMARY = ("env", "state", "steps", "seed")
@@ -68,11 +69,18 @@ class Config:
                               "1000 (disjoint env seeds)")  # fmt: skip
 
 
+def observation_of(data: Mapping[str, Any]) -> dict[str, Any]:
+    """What an encoder run observes, from its encoder's dataset's collect parameters: the same
+    views, resolution and shape variant the encoder was trained on (the CLI and experiment
+    files both derive an encoder run's inputs here)."""
+    return {"views": int(data["views"]), "res": as_res(data["res"]),
+            "single_shape": bool(data.get("single_shape", False))}  # fmt: skip
+
+
 PRESETS: dict[str, dict[str, Any]] = {
     "tiny": {"steps": 2048, "eval_every": 1024, "eval_episodes": 5, "checkpoint_every": 1024,
              "n_steps": 256},
-    # standardised latents: on door 3 of 3 seeds learn (0.92 at 122,880 steps) against 1 of 2
-    # unstandardised (0.00 and 0.97), README "RL results on this machine"
+    # standardised latents: PPO learns from them on more seeds (see docs/representation.md)
     "cpu": {"steps": 300_000, "eval_every": 30_000, "normalize": True},
     "paper": {},  # the defaults are the paper's
 }

@@ -10,11 +10,9 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from nerfrl.errors import check_fields
-from nerfrl.names import BALANCES, CONDITIONS, FIELDS, LOADERS, MERGES, POSE_FRAMES
+from nerfrl.names import BALANCES, CONDITIONS, FIELDS, LOADERS, MERGES
 
-# 9: --pose-frame box; 8: --merge; 7: --keypoints, --loss-views, --lr-final; 6: --pose;
-# 5: --field; 4: error shares, --report-geometry; 3: the report
-VERSION = 9
+VERSION = 10  # bumped whenever one config would now build a different artifact
 INPUTS: dict[str, str] = {"data": "collect"}
 SUMMARY: tuple[str, ...] = ("encoder", "decoder", "epochs", "rays", "samples")
 
@@ -29,10 +27,7 @@ class Config:
     batch: int = 3  # scenes per step (paper: 3, one random view each for NeRF decoders)
     lr: float = 1e-4  # Adam learning rate
     rays: int = 1024  # rays per scene per step
-    loss_views: int = 1  # views per scene the NeRF loss draws its rays from (paper: 1)
     samples: int = 100  # stratified samples per ray inside the workspace box
-    hierarchical: bool = False  # paper: no hierarchical sampling
-    importance: int = 0  # extra hierarchical samples (0: as many as `samples`)
     fg_fraction: float = 1.0  # share of rays from the dilated union mask (paper: only those)
     dilate: int = 2  # mask dilation radius in pixels
     latent: int = 64  # k per object (global: 64 * m)
@@ -40,7 +35,6 @@ class Config:
     plane_res: int = 32  # triplane: each plane's side in cells (a power of two)
     plane_channels: int = 16  # triplane: feature channels per plane
     pose: bool = False  # each object's latent places its field: points read in a rigid frame of z
-    pose_frame: str = "box"  # pose: the frame over the whole box | iso (largest half-extent only)
     width: int = 256  # NeRF MLP width (triplane: its point MLP's)
     depth: int = 8  # NeRF MLP layers (mlp field)
     freqs: int = 6  # positional-encoding frequencies (0: x itself, the authors' field)
@@ -52,8 +46,6 @@ class Config:
     cnn: str = "resnet18"  # image encoder backbone: resnet18 | convnet
     pool: str = "mean"  # image encoder CNN map -> feature: mean (global pooling) | flatten
     hidden: int = 256  # image encoder per-view feature width (the authors': 128)
-    ray_inputs: bool = False  # image encoder: each masked pixel also gets its world ray (6 ch.)
-    keypoints: int = 0  # image encoder: spatial-softmax keypoints per view (stride-4 map; 0: none)
     merge: str = "mean"  # image encoder: views -> object by mean (the paper's) | concat (by view)
     condition: str = "input"  # z in the NeRF MLP: input (first layer) | every (layer) | film
     sigma_bias: float = -3.0  # NeRF density output bias at initialisation
@@ -64,7 +56,8 @@ class Config:
     warmup: int = 0  # steps of linear learning-rate warm-up
     lr_final: float = 1.0  # learning rate at the end as a fraction of lr (exponential decay)
     ema: float = 0.0  # decay of the weight average that reports and checkpoints use (0: none)
-    minutes: float = 0.0  # stop after this much training time (0: none; machine-dependent)
+    steps: int = 0  # stop after this many optimiser steps (0: all epochs); the lr decay ends there
+    max_minutes: float = 0.0  # guard: fail, keeping no artifact, past this many training minutes
     curl_view: int = 0  # the single view CURL encodes
     checkpoints: tuple[int, ...] = (10, 30, 100)  # kept epochs (those <= epochs) and the last
     val_fraction: float = 0.1  # episodes held out for validation
@@ -82,27 +75,26 @@ class Config:
 
         check_fields(
             self,
-            positive=("batch", "lr", "lr_final", "rays", "loss_views", "samples", "latent",
-                      "width", "depth", "hidden", "val_samples", "checkpoints", "grid",
-                      "plane_channels"),
-            nonnegative=("epochs", "importance", "dilate", "freqs", "embed", "field_cube",
-                         "enc_res", "keypoints", "mask_weight", "warmup", "minutes", "curl_view",
+            positive=("batch", "lr", "lr_final", "rays", "samples", "latent", "width", "depth",
+                      "hidden", "val_samples", "checkpoints", "grid", "plane_channels"),
+            nonnegative=("epochs", "dilate", "freqs", "embed", "field_cube", "enc_res",
+                         "mask_weight", "warmup", "steps", "max_minutes", "curl_view",
                          "report_every", "report_geometry", "seed", "cache_mb"),
             fraction=("fg_fraction", "val_fraction", "ema"),
             choices={"cnn": ("resnet18", "convnet"), "pool": ("mean", "flatten"),
                      "condition": CONDITIONS, "balance": BALANCES, "merge": MERGES, "field": FIELDS,
-                     "pose_frame": POSE_FRAMES, "plane_res": (8, 16, 32, 64, 128),
-                     "loader": LOADERS},
+                     "plane_res": (8, 16, 32, 64, 128), "loader": LOADERS},
         )  # fmt: skip
         validate(self.encoder, self.decoder, self.norm)
 
 
-# tiny: a smoke test in minutes. cpu: what learns fastest on a 2-core CPU, measured (README,
-# "Making NeRF supervision learn"): a strided CNN on the full-resolution masked views with its
-# map flattened, the views concatenated (not averaged), GroupNorm, z in every layer of a small
-# field, each object's rays balanced, a silhouette term, lr 1e-3 with warm-up, reports and
-# checkpoints on the weights' average.
-# paper: the authors' architecture and loss region.
+# The cpu preset's door entry (docs/representation.md: the posed tri-plane field, 128 rays a
+# scene, the learning rate decayed to a tenth); door-parts takes it with 8 scenes a step.
+_CPU_DOOR: dict[str, object] = {"field": "triplane", "width": 64, "rays": 128, "lr_final": 0.1,
+                                "pose": True, "steps": 3000}  # fmt: skip
+
+# tiny: a smoke test in seconds. cpu: what learns most per step on a 2-core CPU, with step
+# budgets (docs/representation.md). paper: the authors' architecture and loss region.
 PRESETS: dict[str, dict[str, object]] = {
     "tiny": {"epochs": 3, "rays": 64, "samples": 16, "width": 64, "depth": 3, "grid": 8,
              "field_cube": 0.0, "fg_fraction": 0.8, "lr": 1e-3, "val_samples": 8,
@@ -114,31 +106,23 @@ PRESETS: dict[str, dict[str, object]] = {
             "balance": "objects", "dilate": 10, "mask_weight": 1.0, "fg_fraction": 0.8,
             "field_cube": 0.0, "grid": 16, "report_every": 300, "report_geometry": 4,
             "checkpoints": (1, 2, 4, 6),
-            # for collect's cpu sizes (door, push: 8000; mug: 4000) these epochs outlast the
-            # README's runs, which stop at --minutes 28 (door) and 45 (push, mug)
-            # door: the tri-plane field, +0.4 dB over the MLP field at 28 minutes, and 128 rays
-            # a scene with the learning rate decayed to a tenth (README)
-            # door: the door read in the frame its latent names too (+0.1 dB at equal steps from
-            # step 1800, the end-effector a sharp sphere where it is; README)
-            "door": {"field": "triplane", "width": 64, "rays": 128, "lr_final": 0.1, "pose": True},
-            "push": {"epochs": 4, "checkpoints": (1, 2, 4)},
-            # mug: the door's tri-plane field and learning-rate decay (+5.5 dB in 45 minutes of
-            # one core against the MLP field's +4.75), the mug read in the frame its latent
-            # names (+6.1 and +6.7 on two days; README)
+            # each budget: the study's minutes at the steps/s it assumes (docs/speed.md)
+            # door: 28 minutes at ~1.8 steps/s of one core
+            "door": _CPU_DOOR,
+            # door-parts: 8 scenes a step, 1.7x the steps a minute of 12 (docs/representation.md)
+            "door-parts": {**_CPU_DOOR, "batch": 8},
+            # push: 45 minutes at ~1.0 steps/s
+            "push": {"epochs": 4, "checkpoints": (1, 2, 4), "steps": 2800},
+            # mug: the door's posed tri-plane field and lr decay; 45 minutes at ~1.7 steps/s
             "mug": {"field": "triplane", "width": 64, "lr_final": 0.1, "epochs": 16,
-                    "checkpoints": (4, 8, 16), "pose": True}},
-    # the defaults are the paper's; this adds what only the authors' code says
+                    "checkpoints": (4, 8, 16), "pose": True, "steps": 4500}},
+    # the defaults are the paper's; this adds what only the authors' code says: its mask dilation
+    # (29 px at 180 px) at the resolution the paper collect renders
     "paper": {"pool": "flatten", "enc_res": 0, "hidden": 128, "width": 300, "depth": 3,
               "freqs": 0, "embed": 64, "sigma_bias": 0.0, "rgb_bias": 0.0,
-              # the authors' 29 px at 180 px, at the resolution the paper collect renders
-              "mug": {"dilate": 29}, "push": {"dilate": 24}, "door": {"dilate": 24}},
+              "mug": {"dilate": 29}, "push": {"dilate": 24}, "door": {"dilate": 24},
+              "door-parts": {"dilate": 24}},
 }  # fmt: skip
-for _entries in PRESETS.values():  # door-parts is door's scene with one more object
-    if "door" in _entries:
-        _entries["door-parts"] = _entries["door"]
-# door-parts: 8 scenes a step, not 12 (1.7x the steps a minute on one core here; +8.5 dB in 28
-# minutes where 12 scenes made +3.4 on the same seed; README)
-PRESETS["cpu"]["door-parts"] = {**PRESETS["cpu"]["door"], "batch": 8}
 
 
 def run(cfg: Config, inputs: dict[str, Path], out_dir: Path) -> dict:

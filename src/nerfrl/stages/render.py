@@ -13,7 +13,7 @@ from pathlib import Path
 
 from nerfrl.errors import ConfigError, check_fields
 
-VERSION = 3  # 3: --checkpoint (2: --mesh, surfaces from the density fields and their accuracy)
+VERSION = 3  # bumped whenever one config would now build a different artifact
 INPUTS: dict[str, str] = {"pretrain": "pretrain"}
 SUMMARY: tuple[str, ...] = ("sample", "orbit", "frames")
 
@@ -69,16 +69,17 @@ def orbit_cameras(camera, workspace, frames: int, res: tuple[int, int]):
 
 
 def check(cfg: Config, inputs: dict[str, Path]) -> None:
-    """Before anything is built: a NeRF decoder, and a sample and views the data has."""
+    """Before anything is built: a decoder with a 3D field, and a sample and views the data
+    has."""
     import zarr
 
     from nerfrl.models.decoders import DECODERS
     from nerfrl.models.train import checkpoint_epoch
 
     info = json.loads((Path(inputs["pretrain"]) / "model.json").read_text())
-    if DECODERS[info["decoder"]].kind != "nerf":
-        nerfs = [k for k, d in DECODERS.items() if d.kind == "nerf"]
-        raise ConfigError(f"render needs a NeRF decoder ({', '.join(nerfs)}), "
+    if not DECODERS[info["decoder"]].cls.has_field:
+        fields = [k for k, d in DECODERS.items() if d.cls.has_field]
+        raise ConfigError(f"render needs a decoder with a 3D field ({', '.join(fields)}), "
                           f"this artifact has {info['decoder']!r}")  # fmt: skip
     checkpoint_epoch(Path(inputs["pretrain"]), cfg.checkpoint)  # one that exists
     images = zarr.open_group(Path(inputs["pretrain.data"]) / "data.zarr", mode="r")["images"]
@@ -112,11 +113,13 @@ def run(cfg: Config, inputs: dict[str, Path], out_dir: Path) -> dict:
     def to_u8(x: torch.Tensor) -> np.ndarray:
         return (x.clamp(0, 1).cpu().numpy() * 255).round().astype(np.uint8)
 
+    dec = model.decoder
     with torch.no_grad():
         z = model.encoder(batch.images, batch.masks, batch.cameras)
+        alone = dec.renders_objects and z.shape[1] > 1  # each object alone, too
         cams = batch.cameras[:, views]
-        rows = [batch.target[0, views], model.decoder.reconstruct(z, cams)[0]]
-        rows += list(model.decoder.render_objects(z, cams)[0]) if z.shape[1] > 1 else []
+        rows = [batch.target[0, views], dec.reconstruct(z, cams)[0]]
+        rows += list(dec.render_objects(z, cams)[0]) if alone else []
         grid = to_u8(torch.cat([torch.cat(list(r), 1) for r in rows], 0))
         Image.fromarray(grid).save(out_dir / "views.png")
         n_frames = 0
@@ -124,9 +127,9 @@ def run(cfg: Config, inputs: dict[str, Path], out_dir: Path) -> dict:
             cam0 = torch.from_numpy(ds.cameras[cfg.sample, 0])
             orbit = orbit_cameras(cam0, ds.spec.workspace, cfg.frames, res)
             orbit = orbit[None].to(device)
-            parts = [model.decoder.reconstruct(z, orbit)[0]]
-            if z.shape[1] > 1:
-                parts += list(model.decoder.render_objects(z, orbit)[0])
+            parts = [dec.reconstruct(z, orbit)[0]]
+            if alone:
+                parts += list(dec.render_objects(z, orbit)[0])
             frames = to_u8(torch.cat(parts, 2))  # [F, H, W * (1 + m), 3]
             scale = max(1, 256 // res[0])
             imgs = [Image.fromarray(f).resize((f.shape[1] * scale, f.shape[0] * scale),

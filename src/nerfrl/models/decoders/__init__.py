@@ -2,6 +2,7 @@
 
 from dataclasses import dataclass
 
+from nerfrl.models.decoders.base import Decoder
 from nerfrl.models.decoders.contrastive import ContrastiveDecoder
 from nerfrl.models.decoders.conv import ConvDecoder
 from nerfrl.models.decoders.nerf import NerfDecoder
@@ -17,6 +18,16 @@ class DecoderSpec:
     encoders: tuple[str, ...]
     pairs: str = ""
 
+    @property
+    def cls(self) -> type[Decoder]:
+        """The decoder class of this kind (its capability flags answer without building it)."""
+        return DECODER_CLASSES[self.kind]
+
+
+DECODER_CLASSES: dict[str, type[Decoder]] = {
+    "nerf": NerfDecoder, "conv": ConvDecoder, "contrastive": ContrastiveDecoder,
+}  # fmt: skip
+
 
 DECODERS: dict[str, DecoderSpec] = {
     "comp-nerf": DecoderSpec("nerf", True, ("image", "field")),  # NeRF-RL compositional
@@ -27,4 +38,5 @@ DECODERS: dict[str, DecoderSpec] = {
     "multi-curl": DecoderSpec("contrastive", True, ("image", "field"), pairs="views"),  # TCN pairs
 }
 
-__all__ = ["DECODERS", "ContrastiveDecoder", "ConvDecoder", "DecoderSpec", "NerfDecoder"]
+__all__ = ["DECODERS", "DECODER_CLASSES", "ContrastiveDecoder", "ConvDecoder", "Decoder",
+           "DecoderSpec", "NerfDecoder"]

@@ -10,6 +10,7 @@ from torch.nn import functional as F
 
 from nerfrl.models.averaging import move_toward
 from nerfrl.models.data import Batch
+from nerfrl.models.decoders.base import Decoder
 
 
 def random_crop(x: Tensor, pad: int) -> Tensor:
@@ -24,7 +25,7 @@ def random_crop(x: Tensor, pad: int) -> Tensor:
     return crops.reshape(b, -1, x.shape[-1], h, w).movedim(2, -1).reshape(b, *lead, h, w, -1)
 
 
-class ContrastiveDecoder(nn.Module):
+class ContrastiveDecoder(Decoder):
     """InfoNCE with bilinear similarity q^T W k against a momentum (EMA) key encoder.
 
     q and k are layer-normalised (no parameters) before the bilinear form, as CURL's encoder
@@ -35,8 +36,6 @@ class ContrastiveDecoder(nn.Module):
     (the perturbed views when the dataset has them, else two disjoint halves of the views);
     the other samples of the batch (other moments) are the negatives.
     """
-
-    reconstructs = False
 
     def __init__(
         self, encoder: nn.Module, dim: int, pairs: str, tau: float = 0.05, shift: float = 1 / 16

@@ -9,12 +9,17 @@ from torch import Tensor, nn
 from torch.nn import functional as F
 
 from nerfrl.models.data import Batch
+from nerfrl.models.decoders.base import Decoder
 from nerfrl.models.encoders.image import mlp, normalise_cameras
 
 
-class ConvDecoder(nn.Module):
+class ConvDecoder(Decoder):
     """Mean of the object latents -> g_MLP -> concat flattened target camera -> 4x4 feature map ->
-    stride-2 transposed convolutions up to the image size -> sigmoid RGB."""
+    stride-2 transposed convolutions up to the image size -> linear RGB.
+
+    The output is linear (clamped to [0, 1] only in `reconstruct`): the targets I o M are mostly
+    black, and a sigmoid output saturates there, so training stalled at the all-black image
+    (see docs/representation.md)."""
 
     reconstructs = True
 
@@ -38,7 +43,7 @@ class ConvDecoder(nn.Module):
         img = self.deconv(torch.relu(self.fc(x)).reshape(b * v, 256, 4, 4))
         if img.shape[-2:] != self.res:
             img = F.interpolate(img, size=self.res, mode="bilinear", align_corners=False)
-        return torch.sigmoid(img).permute(0, 2, 3, 1).reshape(b, v, *self.res, 3)
+        return img.permute(0, 2, 3, 1).reshape(b, v, *self.res, 3)
 
     def loss(self, encoder: nn.Module, batch: Batch) -> tuple[Tensor, dict[str, float]]:
         """||I^i o M_tot - D(z, K^i)||^2 over all pixels of every input view."""
@@ -48,8 +53,8 @@ class ConvDecoder(nn.Module):
 
     @torch.no_grad()
     def reconstruct(self, z: Tensor, cameras: Tensor) -> Tensor:
-        """[B, V, H, W, 3] images at the given cameras."""
-        return self.decode(z, cameras)
+        """[B, V, H, W, 3] images at the given cameras, in [0, 1]."""
+        return self.decode(z, cameras).clamp(0, 1)
 
     def after_step(self, encoder: nn.Module) -> None:
         """No state besides the weights."""

@@ -29,7 +29,7 @@ class PosedField(nn.Module):
     largest half-extent, so the rotation is rigid in the world even for a box that is not a cube;
     A (the box's half-extents over the largest) stretches the object's frame back to [-1, 1] on
     every axis, so at the identity pose a tri-plane reads its whole grid, not the middle part.
-    stretch=False leaves A out (artifacts before pretrain version 9)."""
+    stretch=False leaves A out: the frame of older posed artifacts, which their loader sets."""
 
     def __init__(self, inner: nn.Module, latent: int, aspect: Tensor, stretch: bool = True) -> None:
         super().__init__()

@@ -16,6 +16,8 @@ import torch
 from torch import Tensor, nn
 from torch.nn import functional as F
 
+from nerfrl.models.decoders.head import FieldHead
+
 
 class TriplaneConfig(Protocol):
     """The pretrain Config fields that shape this field (their docs live there)."""
@@ -50,10 +52,7 @@ class TriplaneField(nn.Module):
         self.up = nn.Sequential(*ups, nn.Conv2d(ch, 3 * c, 1))
         w = cfg.width
         self.mlp = nn.Sequential(nn.Linear(c, w), nn.ReLU(), nn.Linear(w, w), nn.ReLU(),
-                                 nn.Linear(w, 4))  # fmt: skip
-        s, b = cfg.sigma_bias, cfg.rgb_bias
-        with torch.no_grad():
-            self.mlp[-1].bias.copy_(torch.tensor([s, b, b, b]))
+                                 FieldHead(w, cfg.sigma_bias, cfg.rgb_bias))  # fmt: skip
 
     def planes(self, z: Tensor) -> Tensor:
         """z [B, m, k] -> planes [B * m, 3, C, R, R]."""
@@ -76,5 +75,4 @@ class TriplaneField(nn.Module):
         z: [B, m, k] -> sigma [B, m, P], rgb [B, m, P, 3]."""
         b, m, p = z.shape[0], z.shape[1], x.shape[-2]
         xs = (x[:, None] if x.dim() == 3 else x).expand(b, m, p, 3).flatten(0, 1)
-        out = self.read(self.planes(z), xs).reshape(b, m, p, 4)
-        return F.softplus(out[..., 0]), torch.sigmoid(out[..., 1:])
+        return FieldHead.activate(self.read(self.planes(z), xs).reshape(b, m, p, 4))

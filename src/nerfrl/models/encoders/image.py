@@ -83,16 +83,16 @@ class ImageEncoder(nn.Module):
     preset's). pool="mean" averages the CNN's last map over space; "flatten" (the authors') keeps
     it, so where an object sits in the image survives into the feature. BatchNorm by default for
     the ResNet: with GroupNorm the NeRF loss drove its last stages to a constant across scenes.
-    ray_inputs: every masked pixel also carries its world ray (`pixel_rays`), six more input
-    channels, zero outside the mask like its colour. keypoints > 0: a 1x1 convolution on the
-    CNN's stride-4 map gives that many spatial-softmax keypoints per view (`spatial_softargmax`),
-    read beside the map's features: where a small part sits, to a fraction of a cell.
     merge="mean" averages the per-view features (the paper's eq. 6); "concat" joins them in view
     order (`n_views` of them) before h_MLP. Why: the features say where an object sits in each
     image, and for cameras around the scene the same world move goes left in one view and right
-    in the opposite one, so their mean cancels it (push's end-effector: ridge R^2 0.95 from the
-    concatenated features of an untrained encoder, below 0 from their mean); the camera matrix
-    beside the features could undo that only once g_MLP learns to multiply by it.
+    in the opposite one, so their mean cancels it (see docs/representation.md); the camera
+    matrix beside the features could undo that only once g_MLP learns to multiply by it.
+
+    `ray_inputs` and `keypoints` rebuild the encoders of older artifacts (pretrain no longer
+    offers them: they bought nothing): every masked pixel also carries its world ray
+    (`pixel_rays`, six more input channels), and a 1x1 convolution on the CNN's stride-4 map
+    gives `keypoints` spatial-softmax keypoints per view (`spatial_softargmax`).
     """
 
     def __init__(

@@ -1,0 +1,37 @@
+#!/usr/bin/env bash
+# Table 1 of the paper at CPU scale on ENV: every learned row trained on the same data for the
+# same step budget (the `cpu` preset's: a conv. step costs about a NeRF step here, so equal steps
+# are equal core-minutes), beside the untrained encoder; each frozen with its probes also scored
+# on another seed's data; then PPO (`--preset cpu`, standardised latents) on each, expert
+# keypoints and random actions, SEEDS seeds each to STEPS. Pretrainings and PPO runs go through
+# lanes pinned to one core each; everything in the store is reused, so rerunning resumes.
+# Writes docs/results/ENV/table1/: representation.md (+ figures) and the compare figure/tables.
+#   [ROWS="comp-nerf comp-conv ..."] [SEEDS="0 1 2"] [STEPS=300000] [EVAL_EVERY=30000]
+#   [LANES="0 1"] experiments/cpu-table1.sh [ENV]
+set -euo pipefail
+NERFRL=${NERFRL:-.venv/bin/nerfrl}
+# shellcheck source=experiments/study.sh
+. "$(dirname "$0")/study.sh"
+env=${1:-door}
+out="docs/results/$env/table1"
+study_inputs "$env"
+rows=${ROWS:-comp-nerf comp-conv global-conv global-nerf}
+queue=$(mktemp)
+for d in $rows; do echo "--data $data --encoder image --decoder $d"; done > "$queue"
+echo "--data $data --encoder image --decoder comp-nerf --epochs 0" >> "$queue"  # untrained
+mapfile -t pretrains < <(run_lanes "$queue" "t1-pre-$env" pretrain)
+frozen=()
+for pre in "${pretrains[@]}"; do
+  frozen+=("$($NERFRL freeze --from "$pre" --probe-data "$other")")
+done
+mkdir -p "$out"
+"$(dirname "$NERFRL")/python" experiments/representation_table.py --out "$out" \
+  --probe "$other" "${pretrains[@]}" > "$out/representation.md"
+steps=(--steps "${STEPS:-300000}" --eval-every "${EVAL_EVERY:-30000}")
+for s in ${SEEDS:-0 1 2}; do
+  for f in "${frozen[@]}"; do echo "--encoder $f --normalize --seed $s ${steps[*]}"; done
+  echo "--state keypoints --env $env --seed $s ${steps[*]}"
+done > "$queue"
+echo "--state random --env $env ${steps[*]}" >> "$queue"
+mapfile -t ids < <(run_lanes "$queue" "t1-rl-$env")
+$NERFRL compare "${ids[@]}" --preset cpu --out "$out"
