@@ -31,9 +31,9 @@ from nerfrl.models.frozen import FrozenEncoder
 from nerfrl.models.train import resolve_device, set_threads
 
 WORKSPACE = [[-0.25, -0.25, 0.0], [0.25, 0.25, 0.5]]
-# the field encoder RL can afford on one core: 5 ms/obs here where grid 16 with 32 features cost
-# 12 (its 2D CNN dominates) and grid 40 150; grid 20 with 16 features cost 7, grid 24 12
-FIELD_CPU = {"grid": 16, "features": 16}
+_CPU = stages.load("pretrain").make_config("cpu", env="door", encoder="field")
+FIELD_CPU = {"grid": _CPU.grid, "features": _CPU.field_features}
+"""The `cpu` preset's field encoder (docs/speed.md has the grid / width sweep behind it)."""
 
 
 def best_time(fn: Callable[[], object], device: torch.device, repeats: int) -> float:

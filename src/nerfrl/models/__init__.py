@@ -21,6 +21,7 @@ class ModelConfig(NerfConfig, Protocol):
     decoder: str
     latent: int
     grid: int
+    field_features: int
     field_cube: float
     enc_res: int
     norm: str
@@ -78,7 +79,8 @@ def encoder_kwargs(cfg: ModelConfig, spec: DataSpec) -> dict[str, Any]:
         if cfg.merge != "mean":  # a mean encoder has no view count: its arguments name neither
             kw |= {"merge": cfg.merge, "n_views": len(kw.get("views", range(spec.views)))}
     else:
-        kw |= {"workspace": field_box(spec, cfg.field_cube), "grid": cfg.grid}
+        kw |= {"workspace": field_box(spec, cfg.field_cube), "grid": cfg.grid,
+               "features": cfg.field_features}
     return kw
 
 

@@ -40,6 +40,7 @@ class Config:
     freqs: int = 6  # positional-encoding frequencies (0: x itself, the authors' field)
     embed: int = 0  # NeRF: x -> Linear(embed) + ReLU before it meets z (0: none; authors: 64)
     grid: int = 40  # field encoder grid points per axis
+    field_features: int = 32  # field encoder: 2D feature channels sampled at each grid point
     field_cube: float = 0.5  # side (m) of the grid's cube at the workspace centre; 0: workspace
     enc_res: int = 32  # ResNet-18 input resolution of the image encoder
     norm: str = "batch"  # image encoder CNN normalisation: batch | group | none
@@ -76,7 +77,8 @@ class Config:
         check_fields(
             self,
             positive=("batch", "lr", "lr_final", "rays", "samples", "latent", "width", "depth",
-                      "hidden", "val_samples", "checkpoints", "grid", "plane_channels"),
+                      "hidden", "val_samples", "checkpoints", "grid", "field_features",
+                      "plane_channels"),
             nonnegative=("epochs", "dilate", "freqs", "embed", "field_cube", "enc_res",
                          "mask_weight", "warmup", "steps", "max_minutes", "curl_view",
                          "report_every", "report_geometry", "seed", "cache_mb"),
@@ -104,7 +106,10 @@ PRESETS: dict[str, dict[str, object]] = {
             "rgb_bias": 0.0, "cnn": "convnet", "pool": "flatten", "enc_res": 0, "norm": "group",
             "merge": "concat",
             "balance": "objects", "dilate": 10, "mask_weight": 1.0, "fg_fraction": 0.8,
-            "field_cube": 0.0, "grid": 16, "report_every": 300, "report_geometry": 4,
+            "field_cube": 0.0, "report_every": 300, "report_geometry": 4,
+            # comp.+field: a 16^3 grid of 16 features, 4.9 ms per observation on one core (the
+            # paper's 40^3 of 32: 137 ms; bench_models.py)
+            "grid": 16, "field_features": 16,
             "checkpoints": (1, 2, 4, 6),
             # each budget: the study's minutes at the steps/s it assumes (docs/speed.md)
             # door: 28 minutes at ~1.8 steps/s of one core
