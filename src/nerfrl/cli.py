@@ -136,19 +136,13 @@ def _config(
 ) -> Any:
     """The stage's config: defaults < preset < preset's env entry < `derived` < flags. With
     `show`, print each field's value and source and stop (nothing runs, the store is unchanged)."""
-    resolved = stage.resolve(preset, env, [(derived_source(derived), derived or {}),
-                                           ("flag", flags)])  # fmt: skip
+    resolved = stage.resolve(preset, env, [("encoder's data", derived or {}), ("flag", flags)])
     if show:
         out.print(f"[bold]{stage.name}[/bold] config (preset {preset}, env {env}):")
         for line in resolved.lines():
             out.print("  " + line, markup=False)
         raise typer.Exit(0)
     return resolved.cfg
-
-
-def derived_source(derived: dict[str, Any] | None) -> str:
-    """The name of the layer of values a command derives from its input (ppo: the encoder)."""
-    return "encoder's data" if derived else "derived"
 
 
 @app.command()

@@ -32,7 +32,6 @@ TOP_KEYS: dict[str, Any] = {
     "note": str,
 }  # fmt: skip
 """The experiment file's top-level keys and the type of each."""
-PRESET_NAMES = ("tiny", "cpu", "paper")
 PER_METHOD = ("pretrain", "freeze", "render", "ppo")  # stages whose nodes belong to one method
 
 
@@ -94,9 +93,10 @@ class Experiment:
         for m in exp.methods:
             if m not in METHODS:
                 raise ConfigError(f"methods: unknown method {m!r}; valid: {', '.join(METHODS)}")
-        if exp.preset not in PRESET_NAMES:
+        presets = stages.load(STAGE_SECTIONS[0]).presets  # every stage has the same names
+        if exp.preset not in presets:
             raise ConfigError(f"preset: unknown preset {exp.preset!r}; valid: "
-                              f"{', '.join(PRESET_NAMES)}")  # fmt: skip
+                              f"{', '.join(presets)}")  # fmt: skip
         for stage, section in exp.overrides.items():
             for key, value in section.items():
                 if isinstance(value, dict) and (key not in exp.methods or stage not in PER_METHOD):

@@ -149,7 +149,7 @@ class Resolved:
     sources: dict[str, str]
 
     def lines(self, only_set: bool = False) -> list[str]:
-        """`name = value  [source]` per field (the Config default's source is "default")."""
+        """`name = value  # source` per field (the Config default's source is "default")."""
         rows = [(f.name, getattr(self.cfg, f.name), self.sources.get(f.name, "default"))
                 for f in dataclasses.fields(self.cfg)
                 if not only_set or f.name in self.sources]  # fmt: skip
