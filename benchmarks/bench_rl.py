@@ -8,10 +8,12 @@ door the encoder also runs the old way (one batched forward in the main process)
 encoding in the workers buys. Encoders: nerfrl.models' image encoder built from the pretrain
 stage's `cpu` preset for the env, random weights, wrapped in FrozenEncoder exactly as a `freeze`
 output. SB3 default PPO except a shorter rollout (--n-steps, the same for all runs), evaluation
-time excluded. Exits 1 when a floor is missed.
+time excluded; each input runs --repeats times, interleaved, and the medians are compared (one
+run's keypoint rate varied 318-408 steps/s on a quiet machine). Exits 1 when a floor is missed.
 
     python benchmarks/bench_rl.py [--envs door,push,mug] [--steps 4096] [--n-steps 256]
-                                  [--n-envs 2] [--device cpu]
+                                  [--n-envs 2] [--device cpu] [--cnn-width 32]
+                                  [--repeats 3]
 """
 
 from __future__ import annotations
@@ -46,11 +48,12 @@ class MainProcessFeatures(EncoderFeatures):
         return False
 
 
-def study_encoder(env_name: str, device: str) -> FrozenEncoder:
-    """The cpu preset's comp.+image encoder for the env, random weights, frozen."""
+def study_encoder(env_name: str, device: str, cnn_width: int | None = None) -> FrozenEncoder:
+    """The cpu preset's comp.+image encoder for the env (at another convnet width, to compare
+    against one), random weights, frozen."""
     env = ENVS[env_name]
     spec = DataSpec(env_name, env.objects, 4, (64, 64), env.workspace, False, 0)
-    cfg = stages.load("pretrain").make_config("cpu", env=env_name)
+    cfg = stages.load("pretrain").make_config("cpu", env=env_name, cnn_width=cnn_width)
     torch.manual_seed(0)
     encoder = build_encoder("image", encoder_kwargs(cfg, spec))
     meta = {"env": env_name, "objects": list(env.objects), "views": 4, "res": [64, 64]}
@@ -79,6 +82,8 @@ def main() -> int:
     ap.add_argument("--n-steps", type=int, default=256, help="PPO rollout per env (SB3: 2048)")
     ap.add_argument("--n-envs", type=int, default=2)
     ap.add_argument("--device", default="cuda" if torch.cuda.is_available() else "cpu")
+    ap.add_argument("--cnn-width", type=int, help="the encoder at this width (default: preset's)")
+    ap.add_argument("--repeats", type=int, default=3, help="runs of each input; medians compared")
     args = ap.parse_args()
     kw = (("res", 64), ("single_shape", False), ("views", 4))
     s = TrainSettings.of(stages.load("ppo").make_config(
@@ -90,26 +95,29 @@ def main() -> int:
     results: dict[str, object] = {"device": args.device, "n_envs": args.n_envs, "floor": FLOOR}
     ok = True
     for env in args.envs.split(","):
-        encoder = study_encoder(env, args.device)
+        encoder = study_encoder(env, args.device, args.cnn_width)
         dim = int(np.prod(ENVS[env](views=1, res=8).observation_space["keypoints"].shape))
         keypoints, image = StateFeatures("keypoints", dim), EncoderFeatures(encoder)
         runs = [("keypoints, with rendering", keypoints, image.keys + keypoints.keys),
                 ("image encoder, in the workers", image, image.keys)]
         if env == "door":
             runs.append(("image encoder, main process", MainProcessFeatures(encoder), image.keys))
-        rates = {}
-        for name, feats, observe in runs:
-            with tempfile.TemporaryDirectory() as tmp:
-                res = train(NerfrlEnvFn(env, kw, observe), feats, s, Path(tmp), args.n_envs,
-                            progress=False)
-            rates[name] = res.steps_per_s
-            print(f"{env:<6} {name:<30} {res.steps:>7} {res.train_seconds:>8.1f} "
-                  f"{res.steps_per_s:>9.1f}", flush=True)
+        measured: dict[str, list[float]] = {}
+        for _ in range(args.repeats):  # interleaved, so a slow minute of the machine hits all
+            for name, feats, observe in runs:
+                with tempfile.TemporaryDirectory() as tmp:
+                    res = train(NerfrlEnvFn(env, kw, observe), feats, s, Path(tmp), args.n_envs,
+                                progress=False)
+                measured.setdefault(name, []).append(res.steps_per_s)
+                print(f"{env:<6} {name:<30} {res.steps:>7} {res.train_seconds:>8.1f} "
+                      f"{res.steps_per_s:>9.1f}", flush=True)
+        rates = {name: float(np.median(v)) for name, v in measured.items()}
         encoder.threads = 1
         enc_ms = encode_ms_per_obs(encoder, 1)
         ratio = rates["image encoder, in the workers"] / rates["keypoints, with rendering"]
         ok &= ratio >= FLOOR
-        row = {"keypoints_render_steps_per_s": rates["keypoints, with rendering"],
+        row = {"runs_steps_per_s": measured,
+               "keypoints_render_steps_per_s": rates["keypoints, with rendering"],
                "encoder_steps_per_s": rates["image encoder, in the workers"],
                "encoder_ms_per_obs_one_thread": enc_ms, "of_keypoints": ratio}  # fmt: skip
         line = f"{env:<6} encoder {enc_ms:.2f} ms/obs on one thread; {ratio:.2f} of keypoint PPO"

@@ -5,9 +5,11 @@
 # on another seed's data; then PPO (`--preset cpu`, standardised latents) on each, expert
 # keypoints and random actions, SEEDS seeds each to STEPS. Pretrainings and PPO runs go through
 # lanes pinned to one core each; everything in the store is reused, so rerunning resumes.
-# Writes docs/results/ENV/table1/: representation.md (+ figures) and the compare figure/tables.
+# Writes docs/results/ENV/table1/: representation.md (+ figures), this store's curves as
+# runs/DATE.csv, and the figure and tables of every runs/*.csv (earlier machines' runs too).
+# CNN_WIDTH: the image encoder's convnet width; 32, that of the committed door rows.
 #   [ROWS="comp-nerf comp-conv ..."] [SEEDS="0 1 2"] [STEPS=300000] [EVAL_EVERY=30000]
-#   [LANES="0 1"] experiments/cpu-table1.sh [ENV]
+#   [CNN_WIDTH=32] [LANES="0 1"] experiments/cpu-table1.sh [ENV]
 set -euo pipefail
 NERFRL=${NERFRL:-.venv/bin/nerfrl}
 # shellcheck source=experiments/study.sh
@@ -17,16 +19,19 @@ out="docs/results/$env/table1"
 study_inputs "$env"
 rows=${ROWS:-comp-nerf comp-conv global-conv global-nerf}
 queue=$(mktemp)
-for d in $rows; do echo "--data $data --encoder image --decoder $d"; done > "$queue"
-echo "--data $data --encoder image --decoder comp-nerf --epochs 0" >> "$queue"  # untrained
+width="--cnn-width ${CNN_WIDTH:-32}"
+for d in $rows; do echo "--data $data --encoder image --decoder $d $width"; done > "$queue"
+echo "--data $data --encoder image --decoder comp-nerf --epochs 0 $width" >> "$queue"  # untrained
 mapfile -t pretrains < <(run_lanes "$queue" "t1-pre-$env" pretrain)
 frozen=()
 for pre in "${pretrains[@]}"; do
   frozen+=("$($NERFRL freeze --from "$pre" --probe-data "$other")")
 done
 mkdir -p "$out"
-"$(dirname "$NERFRL")/python" experiments/representation_table.py --out "$out" \
-  --probe "$other" "${pretrains[@]}" > "$out/representation.md"
+py="$(dirname "$NERFRL")/python"
+"$py" experiments/representation_table.py --out "$out" --probe "$other" "${pretrains[@]}" \
+  --keep "$out/representation.md" > "$queue.md"
+mv "$queue.md" "$out/representation.md"
 steps=(--steps "${STEPS:-300000}" --eval-every "${EVAL_EVERY:-30000}")
 for s in ${SEEDS:-0 1 2}; do
   for f in "${frozen[@]}"; do echo "--encoder $f --normalize --seed $s ${steps[*]}"; done
@@ -34,4 +39,8 @@ for s in ${SEEDS:-0 1 2}; do
 done > "$queue"
 echo "--state random --env $env ${steps[*]}" >> "$queue"
 mapfile -t ids < <(run_lanes "$queue" "t1-rl-$env")
-$NERFRL compare "${ids[@]}" --preset cpu --out "$out"
+at=(--at-steps 61440 --at-steps 122880 --at-steps 300000)
+$NERFRL compare "${ids[@]}" --preset cpu "${at[@]}" --out "$out"
+mkdir -p "$out/runs"
+cp "$out/runs.csv" "$out/runs/$(date +%F-%H%M).csv"
+"$py" experiments/pool_runs.py --out "$out" "${at[@]}" "$out"/runs/*.csv

@@ -3,6 +3,10 @@ pretrain artifact (its report, and the probes of its freeze on the other-seed da
 its figures (time to quality, reconstructions) into an output folder.
 
     python experiments/representation_table.py --out docs/results/door --probe ID PRETRAIN_ID ...
+        [--keep docs/results/door/table1/representation.md]
+
+--keep: the rows of an earlier table whose encoder this call does not measure are kept (the
+studies run over several machines, whose stores are gone).
 """
 
 from __future__ import annotations
@@ -27,12 +31,26 @@ def freeze_of(store: Store, pretrain_id: str, probe_id: str) -> dict:
     return json.loads(max(found)[1].read_text()) if found else {}
 
 
+def other_width(p: dict) -> int | None:
+    """A convnet encoder's width where it is not 32 (the first tables' width), else None."""
+    width = p.get("cnn_width", 32)
+    return width if p.get("cnn") == "convnet" and width != 32 else None
+
+
+def label(p: dict) -> str:
+    """A pretrain's row name: the method, untrained, and a convnet width other than 32."""
+    width = other_width(p)
+    return (method_label(p["encoder"], p["decoder"]) + (" (untrained)" if p["epochs"] == 0 else "")
+            + (f" (width {width})" if width else ""))
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("ids", nargs="+")
     ap.add_argument("--out", type=Path, required=True)
     ap.add_argument("--probe", required=True, help="the other-seed collect artifact id")
     ap.add_argument("--store", type=Path, default=None)
+    ap.add_argument("--keep", type=Path, default=None, help="an earlier table to complete")
     args = ap.parse_args()
     store = Store(resolve_root(args.store))
     args.out.mkdir(parents=True, exist_ok=True)
@@ -43,12 +61,14 @@ def main() -> None:
         "| per target (mlp) |"
     )
     print("| --- | --- | --- | --- | --- | --- | --- | --- | --- |")
-    for ref in args.ids:
+    new = [(ref, label(store.get(ref).manifest["params"])) for ref in args.ids]
+    if args.keep is not None and args.keep.exists():
+        for line in args.keep.read_text().splitlines()[2:]:
+            if line.split("|")[1].strip() not in {name for _, name in new}:
+                print(line)
+    for ref, name in new:
         a = store.get(ref)
         m, p = a.manifest["metrics"], a.manifest["params"]
-        name = method_label(p["encoder"], p["decoder"]) + (
-            " (untrained)" if p["epochs"] == 0 else ""
-        )
         f = freeze_of(store, a.id, store.get(args.probe).id)
         ran = json.loads((a.path / "checkpoints" / "index.json").read_text())["last"]
         targets = ", ".join(
@@ -72,7 +92,9 @@ def main() -> None:
             f"| {name} | {m['steps']} | {m['train_minutes']:.1f} | {ran} | {psnr} "
             f"| {probes} | {targets} |"
         )
-        tag = f"{p['decoder']}{'-untrained' if p['epochs'] == 0 else ''}"
+        width = other_width(p)
+        tag = (f"{p['decoder']}{'-untrained' if p['epochs'] == 0 else ''}"
+               + (f"-width{width}" if width else ""))
         if (a.path / "report.json").exists():
             rows = json.loads((a.path / "report.json").read_text())
             plot_quality(args.out / f"quality_{tag}.png", rows)

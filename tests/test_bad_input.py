@@ -27,6 +27,7 @@ CASES: list[tuple[tuple[str, ...], str]] = [
      "cannot train encoder 'field'; valid: image"),
     (("pretrain", "--data", "{collect}", "--norm", "layer"), "valid: batch, group, none"),
     (("pretrain", "--data", "{collect}", "--cnn", "vgg"), "valid: resnet18, convnet"),
+    (("pretrain", "--data", "{collect}", "--cnn-width", "12"), "valid: 8, 16, 32, 64"),
     (("pretrain", "--data", "{collect}", "--field", "grid"), "valid: mlp, triplane"),
     (("pretrain", "--data", "{collect}", "--plane-res", "20"), "valid: 8, 16, 32, 64, 128"),
     (("pretrain", "--data", "{collect}", "--fg-fraction", "1.5"), "valid: 0 to 1"),

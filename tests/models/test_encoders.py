@@ -143,10 +143,17 @@ def test_gradients_reach_the_encoder(dataset: Dataset, encoder: str) -> None:
 def test_flattened_maps_keep_where_objects_are() -> None:
     assert ResNet18.map_size(150, 200) == (512, 5, 7)  # the authors' 17,920 values per view
     assert ResNet18(pool="none")(torch.rand(1, 3, 150, 200)).shape == (1, 512, 5, 7)
-    assert ConvNet.map_size(64, 64) == (128, 4, 4)
+    assert ConvNet().map_size(64, 64) == (128, 4, 4)
     assert ConvNet(norm="group")(torch.rand(2, 3, 64, 64)).shape == (2, 128, 4, 4)
     enc = ImageEncoder(2, (64, 64), 8, enc_res=0, cnn="convnet", pool="flatten", norm="none")
     assert enc.g[0].in_features == 128 * 4 * 4 + 12
+    narrow = ImageEncoder(2, (64, 64), 8, enc_res=0, cnn="convnet", pool="flatten", norm="group",
+                          cnn_width=16)  # fmt: skip
+    assert narrow.cnn(torch.rand(2, 3, 64, 64)).shape == (2, 64, 4, 4)
+    assert narrow.g[0].in_features == 64 * 4 * 4 + 12
+    conv_weights = [p.numel() for n, p in narrow.cnn.named_parameters() if p.ndim == 4]
+    assert sum(conv_weights) * 4 == pytest.approx(
+        sum(p.numel() for p in enc.cnn.parameters() if p.ndim == 4), rel=0.01)  # ~ width^2
     x = torch.zeros(1, 1, 64, 64, 3)
     left, right = torch.zeros(1, 1, 2, 64, 64), torch.zeros(1, 1, 2, 64, 64)
     left[..., 20:30, 5:15], right[..., 20:30, 45:55] = 1, 1
@@ -227,6 +234,20 @@ def test_concat_merge_takes_the_datasets_view_count_and_mean_keeps_its_stored_ar
     assert "merge" not in encoder_kwargs(make("tiny", env="push"), spec)  # as version 7 stored
     enc = build_model(make("tiny", env="push", merge="concat"), spec).encoder
     assert enc.h[0].in_features == 3 * enc.g[-1].out_features
+
+
+def test_cnn_width_reaches_the_convnet_and_only_the_convnet() -> None:
+    from nerfrl import stages
+    from nerfrl.models import encoder_kwargs
+    from nerfrl.models.data import DataSpec
+
+    spec = DataSpec("push", ("box", "pusher"), 3, (64, 64), ((-1, -1, 0), (1, 1, 1)), False, 10)
+    make = stages.load("pretrain").make_config
+    kw = encoder_kwargs(make("tiny", env="push", cnn="convnet", cnn_width=8), spec)
+    assert kw["cnn_width"] == 8
+    assert build_model(make("tiny", env="push", cnn="convnet", cnn_width=8),
+                       spec).encoder.cnn.channels == (8, 16, 32, 32)  # fmt: skip
+    assert "cnn_width" not in encoder_kwargs(make("tiny", env="push", cnn="resnet18"), spec)
 
 
 def test_paper_preset_builds_the_authors_architecture() -> None:

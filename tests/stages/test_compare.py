@@ -137,3 +137,46 @@ def test_one_encoder_frozen_at_several_epochs_gives_a_curve_per_epoch(tmp_path: 
     # one epoch only: the plain method name, as before
     one = {k: v for k, v in inputs.items() if k.split(".")[1] in ("0", "2")}
     assert {r.method for r in compare.load_runs(one)} == {"NeRF-RL comp.+image"}
+
+
+def test_runs_csv_pools_runs_of_several_compares_into_the_same_tables(tmp_path: Path) -> None:
+    from experiments.pool_runs import pool
+
+    inputs, whole, a, b = _fake_runs(tmp_path), tmp_path / "whole", tmp_path / "a", tmp_path / "b"
+    for d in (whole, a, b):
+        d.mkdir()
+    cfg = compare.Config(resamples=300, at_steps=(100, 150, 400))
+    compare.run(cfg, inputs, whole)
+    compare.run(cfg, {k: v for k, v in inputs.items() if k in ("runs.0", "runs.3")}, a)
+    compare.run(cfg, {k: v for k, v in inputs.items() if k not in ("runs.0", "runs.3")}, b)
+    runs = pool([a / "runs.csv", b / "runs.csv", a / "runs.csv"])  # a twice: one copy kept
+    assert sorted((r.method, r.seed) for r in runs) == sorted(
+        (m, s) for m, seeds in CURVES.items() for s in range(len(seeds)))
+    pooled = tmp_path / "pooled"
+    pooled.mkdir()
+    compare.summarise(cfg, runs, pooled)
+    assert (pooled / "summary.csv").read_text() == (whole / "summary.csv").read_text()
+    row = next(csv.DictReader((whole / "summary.csv").open()))
+    nerf = np.array(CURVES["NeRF-RL comp.+image"])
+    assert float(row["iqm_100"]) == pytest.approx(nerf[:, 1].mean())  # IQM of 3 = their mean
+    assert float(row["iqm_150"]) == pytest.approx(nerf[:, 1:].mean())  # interpolated
+    assert row["iqm_400"] == "nan"  # past every run's end
+    assert "IQM at 150 |" in (whole / "summary.md").read_text()
+    (tmp_path / "bad.csv").write_text("env,step\ndoor,0\n")
+    with pytest.raises(ValueError, match="not a runs.csv"):
+        compare.read_runs(tmp_path / "bad.csv")
+
+
+def test_a_convnet_of_another_width_is_its_own_method() -> None:
+    from nerfrl.models.records import EncoderInfo
+
+    info = PolicyInfo({"env": "door", "seed": 0, "normalize": True}, "NeRF-RL comp.+image", {},
+                      8, {})  # fmt: skip
+
+    def named(**config: object) -> str:
+        return compare.label(info, EncoderInfo(encoder="image", spec={}, decoder="comp-nerf",
+                                               config={"epochs": 6, **config}))  # fmt: skip
+
+    assert named(cnn="convnet") == named(cnn="convnet", cnn_width=32) == named(cnn="resnet18",
+                                                                               cnn_width=16)
+    assert named(cnn="convnet", cnn_width=16) == "NeRF-RL comp.+image, width 16 (standardised)"

@@ -26,6 +26,7 @@ class ModelConfig(NerfConfig, Protocol):
     enc_res: int
     norm: str
     cnn: str
+    cnn_width: int
     pool: str
     hidden: int
     merge: str
@@ -76,6 +77,8 @@ def encoder_kwargs(cfg: ModelConfig, spec: DataSpec) -> dict[str, Any]:
     if cfg.encoder == "image":
         kw |= {"enc_res": cfg.enc_res, "norm": cfg.norm, "cnn": cfg.cnn, "pool": cfg.pool,
                "hidden": cfg.hidden}
+        if cfg.cnn == "convnet":
+            kw["cnn_width"] = cfg.cnn_width
         if cfg.merge != "mean":  # a mean encoder has no view count: its arguments name neither
             kw |= {"merge": cfg.merge, "n_views": len(kw.get("views", range(spec.views)))}
     else:

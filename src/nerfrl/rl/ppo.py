@@ -13,7 +13,6 @@ from __future__ import annotations
 
 import csv
 import json
-import sys
 import time
 from collections.abc import Callable, Iterator
 from contextlib import contextmanager
@@ -140,16 +139,16 @@ class TrainResult:
 
 
 class _Progress:
-    """A rich progress bar that tests can silence, plus one plain line per evaluation (above the
-    bar on a terminal, alone in a log file), so `nerfrl ppo ... 2> log` shows the curve live."""
+    """A rich progress bar that tests can silence (plain step lines in a log file), plus a line
+    per evaluation (above the bar on a terminal), so `nerfrl ppo ... 2> log` shows the curve."""
 
     def __init__(self, total: int, show: bool) -> None:
         self.show, self.total, self.t0 = show, total, time.perf_counter()
         if show:
             from nerfrl.progress import progress_bar
 
-            # in a log the evaluation lines below are the progress: no step lines between them
-            self.bar = progress_bar(transient=True, disable=not sys.stderr.isatty())
+            # in a log: a step line every tenth or minute between the evaluation lines
+            self.bar = progress_bar(transient=True)
             self.task = self.bar.add_task("ppo", total=total)
             self.bar.start()
 

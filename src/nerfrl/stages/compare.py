@@ -3,7 +3,9 @@
 Per environment, one curve per method: mean success over seeds against environment steps with a
 68% confidence band (as the paper's figures), as PNG, SVG and PDF. Per (env, method) a table of
 final success, area under the curve and the IQM of final success over seeds with a stratified
-bootstrap CI. Artifact: curves_<env>.{png,svg,pdf}, curves.csv, summary.csv, summary.md.
+bootstrap CI, also at each step of `at_steps` that all of a method's runs reach. Artifact:
+curves_<env>.{png,svg,pdf}, curves.csv, summary.csv, summary.md, and runs.csv (every run's own
+curve: what `experiments/pool_runs.py` pools with runs an earlier machine's store no longer has).
 """
 
 from __future__ import annotations
@@ -22,7 +24,7 @@ if TYPE_CHECKING:
 
     from nerfrl.models.records import EncoderInfo
 
-VERSION = 4  # bumped whenever one config would now build a different artifact
+VERSION = 5  # bumped whenever one config would now build a different artifact
 INPUTS: dict[str, str] = {"runs": "ppo"}
 """A variable number of ppo artifacts, passed as inputs "runs.0", "runs.1", ..."""
 SUMMARY = ("confidence",)
@@ -38,9 +40,12 @@ class Config:
     """Bootstrap resamples."""
     seed: int = 0
     """Seeds the bootstrap."""
+    at_steps: tuple[int, ...] = ()
+    """Steps at which the table also gives each method's IQM (the paper's checkpoints)."""
 
     def __post_init__(self) -> None:
-        check_fields(self, positive=("confidence", "ci", "resamples"), nonnegative=("seed",))
+        check_fields(self, positive=("confidence", "ci", "resamples"),
+                     nonnegative=("seed", "at_steps"))
         if not (self.confidence < 1 and self.ci < 1):
             raise ConfigError(f"compare: confidence = {self.confidence}, ci = {self.ci}; "
                               "valid: both strictly between 0 and 1")  # fmt: skip
@@ -67,11 +72,15 @@ def env_variant(config: dict[str, object]) -> str:
 
 def label(info: Any, encoder: EncoderInfo | None) -> str:
     """A run's method as figures and tables name it: the paper's name, ", untrained" for an
-    encoder frozen before any training (`pretrain --epochs 0`), " (standardised)" for latents
-    standardised by the dataset statistics, so those runs never pool with the others."""
+    encoder frozen before any training (`pretrain --epochs 0`), ", width N" for a convnet of
+    another width than the first tables' 32, " (standardised)" for latents standardised by the
+    dataset statistics, so those runs never pool with the others."""
     name = info.method
     if encoder is not None and encoder.config.get("epochs") == 0:
         name += ", untrained"
+    if encoder is not None and encoder.config.get("cnn") == "convnet":
+        width = encoder.config.get("cnn_width", 32)
+        name += f", width {width}" if width != 32 else ""
     return name + (" (standardised)" if info.state is None and info.normalize else "")
 
 
@@ -141,12 +150,45 @@ def method_order(methods: set[str]) -> list[str]:
 
 def run(cfg: Config, inputs: dict[str, Path], out_dir: Path) -> dict[str, float | int | str]:
     """Group runs by (env, method), draw mean curves with bands and write the tables."""
+    runs = load_runs(inputs)
+    write_runs(out_dir / "runs.csv", runs)
+    return summarise(cfg, runs, out_dir)
+
+
+RUN_FIELDS = ("env", "method", "seed", "step", "success")
+
+
+def write_runs(path: Path, runs: list[Run]) -> None:
+    """One row per run and evaluation step: each run's own curve."""
+    _write_csv(path, [{"env": r.env, "method": r.method, "seed": r.seed, "step": int(s),
+                       "success": float(v)}
+                      for r in runs for s, v in zip(r.steps, r.success, strict=True)])
+
+
+def read_runs(path: Path) -> list[Run]:
+    """The runs of a runs.csv, in their order of first appearance."""
+    import numpy as np
+
+    with path.open(newline="") as f:
+        rows = list(csv.DictReader(f))
+    if not rows or tuple(rows[0]) != RUN_FIELDS:
+        raise ValueError(f"{path}: not a runs.csv (columns {', '.join(RUN_FIELDS)})")
+    curves: dict[tuple[str, str, int], list[tuple[int, float]]] = {}
+    for r in rows:
+        curves.setdefault((r["env"], r["method"], int(r["seed"])), []).append(
+            (int(r["step"]), float(r["success"])))
+    return [Run(env, method, seed, np.array([s for s, _ in c], np.float64),
+                np.array([v for _, v in c], np.float64))
+            for (env, method, seed), c in curves.items()]
+
+
+def summarise(cfg: Config, runs: list[Run], out_dir: Path) -> dict[str, float | int | str]:
+    """The figures and tables of `runs` (from the store or from runs.csv files) in out_dir."""
     import numpy as np
 
     from nerfrl.plots import MethodCurve, plot_methods
     from nerfrl.rl.stats import auc, iqm, mean_band, stratified_bootstrap_ci
 
-    runs = load_runs(inputs)
     curve_rows: list[dict[str, Any]] = []
     rows: list[dict[str, Any]] = []
     for env in sorted({r.env for r in runs}):
@@ -174,7 +216,8 @@ def run(cfg: Config, inputs: dict[str, Path], out_dir: Path) -> dict[str, float 
                          "final_high": float(high[-1]), "auc": float(areas.mean()),
                          "iqm_final": point, "iqm_low": ci_lo, "iqm_high": ci_hi,
                          "common_step": int(common), "iqm_common": at_point,
-                         "iqm_common_low": at_lo, "iqm_common_high": at_hi})
+                         "iqm_common_low": at_lo, "iqm_common_high": at_hi}
+                        | _iqm_at(cfg, group))
         plot_methods(curves, out_dir / f"curves_{env}", env, cfg.confidence)
     _write_csv(out_dir / "curves.csv", curve_rows)
     _write_csv(out_dir / "summary.csv", rows)
@@ -182,6 +225,22 @@ def run(cfg: Config, inputs: dict[str, Path], out_dir: Path) -> dict[str, float 
     best = max(rows, key=lambda r: r["iqm_final"])
     return {"runs": len(runs), "methods": len({r.method for r in runs}),
             "best_method": best["method"], "best_iqm_final": best["iqm_final"]}
+
+
+def _iqm_at(cfg: Config, group: list[Run]) -> dict[str, float]:
+    """IQM and interval at each of `at_steps` (NaN where a run stops short of it)."""
+    import numpy as np
+
+    from nerfrl.rl.stats import iqm, stratified_bootstrap_ci
+
+    out: dict[str, float] = {}
+    for step in cfg.at_steps:
+        point = lo = hi = float("nan")
+        if all(r.steps[0] <= step <= r.steps[-1] for r in group):
+            at = np.array([np.interp(step, r.steps, r.success) for r in group])
+            point, lo, hi = stratified_bootstrap_ci([at], iqm, cfg.ci, cfg.resamples, cfg.seed)
+        out |= {f"iqm_{step}": point, f"iqm_{step}_low": lo, f"iqm_{step}_high": hi}
+    return out
 
 
 def _write_csv(path: Path, rows: list[dict[str, Any]]) -> None:
@@ -193,13 +252,17 @@ def _write_csv(path: Path, rows: list[dict[str, Any]]) -> None:
 
 def _markdown(rows: list[dict[str, Any]], cfg: Config) -> str:
     band, ci = round(cfg.confidence * 100), round(cfg.ci * 100)
+    at = "".join(f" IQM at {s:,} | " for s in cfg.at_steps)
     lines = [f"| env | method | runs | final step | final success (mean, {band}% CI) | AUC | "
-             f"IQM final ({ci}% CI) | step all ran to | IQM there ({ci}% CI) |",
-             "|---|---|---|---|---|---|---|---|---|"]
+             f"IQM final ({ci}% CI) | step all ran to | IQM there ({ci}% CI) |{at}",
+             "|---|---|---|---|---|---|---|---|---|" + "---|" * len(cfg.at_steps)]
     for r in rows:
+        cells = "".join(" – |" if r[f"iqm_{s}"] != r[f"iqm_{s}"] else
+                        f" {r[f'iqm_{s}']:.3f} [{r[f'iqm_{s}_low']:.3f}, "
+                        f"{r[f'iqm_{s}_high']:.3f}] |" for s in cfg.at_steps)  # fmt: skip
         lines.append(f"| {r['env']} | {r['method']} | {r['runs']} | {r['final_step']} | "
                      f"{r['final_success']:.3f} [{r['final_low']:.3f}, {r['final_high']:.3f}] | "
                      f"{r['auc']:.3f} | {r['iqm_final']:.3f} [{r['iqm_low']:.3f}, "
                      f"{r['iqm_high']:.3f}] | {r['common_step']} | {r['iqm_common']:.3f} "
-                     f"[{r['iqm_common_low']:.3f}, {r['iqm_common_high']:.3f}] |")
+                     f"[{r['iqm_common_low']:.3f}, {r['iqm_common_high']:.3f}] |{cells}")
     return "\n".join(lines) + "\n"

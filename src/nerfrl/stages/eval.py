@@ -18,7 +18,7 @@ from typing import Any
 
 from nerfrl.errors import ConfigError, check_fields
 
-VERSION = 1
+VERSION = 2  # 2: the convnet runs NCHW (latents equal to float rounding)
 INPUTS: dict[str, str] = {"policy": "ppo"}
 """The frozen encoder and its pretrain artifact come as the policy's lineage ("policy.encoder",
 "policy.encoder.pretrain"); state policies have none."""

@@ -12,7 +12,7 @@ from pathlib import Path
 from nerfrl.errors import check_fields
 from nerfrl.names import method_label
 
-VERSION = 2  # bumped whenever one config would now build a different artifact
+VERSION = 3  # bumped whenever one config would now build a different artifact
 INPUTS: dict[str, str] = {"pretrain": "pretrain"}  # optional "probe": a collect artifact
 SUMMARY: tuple[str, ...] = ("checkpoint",)
 

@@ -16,7 +16,7 @@ from typing import Any
 from nerfrl.errors import ConfigError, as_res, check_fields
 from nerfrl.names import ENV_NAMES, STATES
 
-VERSION = 2  # 2: on CPU the encoder runs in the env workers (latents equal to ~1e-7)
+VERSION = 3  # 3: the convnet runs NCHW (latents equal to float rounding)
 INPUTS: dict[str, str] = {"encoder": "freeze"}
 """The encoder slot is optional: state runs (cfg.state set) get no inputs."""
 SUMMARY = ("env", "state", "steps", "seed")

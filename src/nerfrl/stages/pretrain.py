@@ -12,7 +12,7 @@ from pathlib import Path
 from nerfrl.errors import check_fields
 from nerfrl.names import BALANCES, CONDITIONS, FIELDS, LOADERS, MERGES
 
-VERSION = 10  # bumped whenever one config would now build a different artifact
+VERSION = 11  # bumped whenever one config would now build a different artifact
 INPUTS: dict[str, str] = {"data": "collect"}
 SUMMARY: tuple[str, ...] = ("encoder", "decoder", "epochs", "rays", "samples")
 
@@ -45,6 +45,7 @@ class Config:
     enc_res: int = 32  # ResNet-18 input resolution of the image encoder
     norm: str = "batch"  # image encoder CNN normalisation: batch | group | none
     cnn: str = "resnet18"  # image encoder backbone: resnet18 | convnet
+    cnn_width: int = 32  # convnet: first layer's channels (then 2x, 4x, 4x); cost ~ its square
     pool: str = "mean"  # image encoder CNN map -> feature: mean (global pooling) | flatten
     hidden: int = 256  # image encoder per-view feature width (the authors': 128)
     merge: str = "mean"  # image encoder: views -> object by mean (the paper's) | concat (by view)
@@ -83,7 +84,8 @@ class Config:
                          "mask_weight", "warmup", "steps", "max_minutes", "curl_view",
                          "report_every", "report_geometry", "seed", "cache_mb"),
             fraction=("fg_fraction", "val_fraction", "ema"),
-            choices={"cnn": ("resnet18", "convnet"), "pool": ("mean", "flatten"),
+            choices={"cnn": ("resnet18", "convnet"), "cnn_width": (8, 16, 32, 64),
+                     "pool": ("mean", "flatten"),
                      "condition": CONDITIONS, "balance": BALANCES, "merge": MERGES, "field": FIELDS,
                      "plane_res": (8, 16, 32, 64, 128), "loader": LOADERS},
         )  # fmt: skip
@@ -105,6 +107,9 @@ PRESETS: dict[str, dict[str, object]] = {
             "samples": 32, "width": 128, "depth": 4, "freqs": 4, "condition": "every",
             "rgb_bias": 0.0, "cnn": "convnet", "pool": "flatten", "enc_res": 0, "norm": "group",
             "merge": "concat",
+            # width 16: 3.4 ms an observation on one core against 7.4 at 32; door +5.22 dB and
+            # probes 0.67 against +5.10 and 0.65 at 3000 steps (docs/speed.md)
+            "cnn_width": 16,
             "balance": "objects", "dilate": 10, "mask_weight": 1.0, "fg_fraction": 0.8,
             "field_cube": 0.0, "report_every": 300, "report_geometry": 4,
             # comp.+field: a 16^3 grid of 16 features, 4.9 ms per observation on one core (the

@@ -80,8 +80,9 @@ class ImageEncoder(nn.Module):
 
     All objects x views x scenes go through one CNN call at `enc_res` pixels (0: the data's own
     resolution). `cnn`: resnet18 (the paper's) or convnet (four strided convolutions, the `cpu`
-    preset's). pool="mean" averages the CNN's last map over space; "flatten" (the authors') keeps
-    it, so where an object sits in the image survives into the feature. BatchNorm by default for
+    preset's, `cnn_width` channels in its first layer). pool="mean" averages the CNN's last map
+    over space; "flatten" (the authors') keeps it, so where an object sits in the image survives
+    into the feature. BatchNorm by default for
     the ResNet: with GroupNorm the NeRF loss drove its last stages to a constant across scenes.
     merge="mean" averages the per-view features (the paper's eq. 6); "concat" joins them in view
     order (`n_views` of them) before h_MLP. Why: the features say where an object sits in each
@@ -112,6 +113,7 @@ class ImageEncoder(nn.Module):
         keypoints: int = 0,
         merge: str = "mean",
         n_views: int = 1,
+        cnn_width: int = 32,
     ) -> None:
         super().__init__()
         if cnn not in BACKBONES:
@@ -133,10 +135,10 @@ class ImageEncoder(nn.Module):
         if cnn == "resnet18":
             self.cnn: nn.Module = ResNet18(norm=norm, pool="none", in_channels=c_in)
         else:
-            self.cnn = ConvNet(norm=norm, in_channels=c_in)
-        c, mh, mw = BACKBONES[cnn].map_size(*self.size)
+            self.cnn = ConvNet(norm=norm, in_channels=c_in, width=cnn_width)
+        c, mh, mw = self.cnn.map_size(*self.size)
         feat = c if pool == "mean" else c * mh * mw
-        self.kp = nn.Conv2d(BACKBONES[cnn].early_channels, keypoints, 1) if keypoints else None
+        self.kp = nn.Conv2d(self.cnn.early_channels, keypoints, 1) if keypoints else None
         self.g = mlp([feat + 2 * keypoints + 12, hidden, hidden])
         self.h = mlp([hidden * self.n_views, hidden, self.k])
 
