@@ -1,0 +1,60 @@
+"""The mask-perturbation table (the paper's appendix): for each method, the test success of its
+policies evaluated at their best checkpoint without, with low (2) and with high (6 patches per
+object and view) mask perturbation, from the `eval` artifacts of the given ppo runs.
+
+    python experiments/mask_table.py PPO_ID ... > docs/results/door/table1/mask-perturbation.md
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+
+from nerfrl.models.records import EncoderInfo
+from nerfrl.rl.policy import PolicyInfo
+from nerfrl.stages.compare import label
+from nerfrl.store import Store, resolve_root
+
+LEVELS = ("none", "low", "high")
+
+
+def evals_of(store: Store, ppo_id: str) -> dict[str, dict]:
+    """eval.json of the newest eval of the run at each perturbation level (best checkpoint)."""
+    found: dict[str, tuple[str, dict]] = {}
+    for m in store.root.glob("eval/*/manifest.json"):
+        man = json.loads(m.read_text())
+        if man["inputs"].get("policy") != ppo_id or man["params"].get("checkpoint") != "best":
+            continue
+        level = man["params"]["mask_perturb"]
+        if level not in found or man["created"] > found[level][0]:
+            found[level] = (man["created"], json.loads((m.parent / "eval.json").read_text()))
+    return {level: result for level, (_, result) in found.items()}
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("ids", nargs="+", help="ppo artifact ids")
+    ap.add_argument("--store", default=None)
+    args = ap.parse_args()
+    store = Store(resolve_root(args.store))
+    rows: dict[str, list[tuple[int, dict[str, dict]]]] = {}
+    for ref in args.ids:
+        run = store.get(ref)
+        encoder = run.manifest["inputs"].get("encoder")
+        info = PolicyInfo.read(run.path)
+        name = label(info, EncoderInfo.read(store.get(encoder).path) if encoder else None)
+        rows.setdefault(name, []).append((int(info.config["seed"]), evals_of(store, run.id)))
+    print("| method | seeds | " + " | ".join(f"{lv} perturbation" for lv in LEVELS) + " |")
+    print("| --- | --- |" + " --- |" * len(LEVELS))
+    for name, runs in rows.items():
+        cells = []
+        for level in LEVELS:
+            values = [r[level]["success_rate"] for _, r in runs if level in r]
+            cells.append("–" if not values else f"{sum(values) / len(values):.2f} ("
+                         + ", ".join(f"{v:.2f}" for v in values) + ")")  # fmt: skip
+        seeds = " ".join(str(s) for s, _ in runs)
+        print(f"| {name} | {seeds} | " + " | ".join(cells) + " |")
+
+
+if __name__ == "__main__":
+    main()
