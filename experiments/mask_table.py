@@ -43,7 +43,9 @@ def main() -> None:
         encoder = run.manifest["inputs"].get("encoder")
         info = PolicyInfo.read(run.path)
         name = label(info, EncoderInfo.read(store.get(encoder).path) if encoder else None)
-        rows.setdefault(name, []).append((int(info.config["seed"]), evals_of(store, run.id)))
+        evals = evals_of(store, run.id)
+        if evals:  # runs without an eval yet are left out, not shown as gaps
+            rows.setdefault(name, []).append((int(info.config["seed"]), evals))
     print("| method | seeds | " + " | ".join(f"{lv} perturbation" for lv in LEVELS) + " |")
     print("| --- | --- |" + " --- |" * len(LEVELS))
     for name, runs in rows.items():
@@ -52,7 +54,7 @@ def main() -> None:
             values = [r[level]["success_rate"] for _, r in runs if level in r]
             cells.append("–" if not values else f"{sum(values) / len(values):.2f} ("
                          + ", ".join(f"{v:.2f}" for v in values) + ")")  # fmt: skip
-        seeds = " ".join(str(s) for s, _ in runs)
+        seeds = " ".join(str(seed) for seed, _ in runs)
         print(f"| {name} | {seeds} | " + " | ".join(cells) + " |")
 
 
