@@ -206,9 +206,7 @@ def summarise(cfg: Config, runs: list[Run], out_dir: Path) -> dict[str, float | 
             areas = np.array([auc(steps, s) for s in success])
             point, ci_lo, ci_hi = stratified_bootstrap_ci([final], iqm, cfg.ci, cfg.resamples,
                                                           cfg.seed)
-            at = np.array([np.interp(common, r.steps, r.success) for r in group])
-            at_point, at_lo, at_hi = stratified_bootstrap_ci([at], iqm, cfg.ci, cfg.resamples,
-                                                             cfg.seed)
+            at_point, at_lo, at_hi = _iqm_at_step(cfg, group, common)
             rows.append({"env": env, "method": method, "runs": len(group),
                          "seeds": " ".join(str(r.seed) for r in group),
                          "final_step": int(steps[-1]),
@@ -227,18 +225,23 @@ def summarise(cfg: Config, runs: list[Run], out_dir: Path) -> dict[str, float | 
             "best_method": best["method"], "best_iqm_final": best["iqm_final"]}
 
 
-def _iqm_at(cfg: Config, group: list[Run]) -> dict[str, float]:
-    """IQM and interval at each of `at_steps` (NaN where a run stops short of it)."""
+def _iqm_at_step(cfg: Config, group: list[Run], step: float) -> tuple[float, float, float]:
+    """IQM over the runs of their success at `step` (interpolated), with its bootstrap CI."""
     import numpy as np
 
     from nerfrl.rl.stats import iqm, stratified_bootstrap_ci
 
+    at = np.array([np.interp(step, r.steps, r.success) for r in group])
+    return stratified_bootstrap_ci([at], iqm, cfg.ci, cfg.resamples, cfg.seed)
+
+
+def _iqm_at(cfg: Config, group: list[Run]) -> dict[str, float]:
+    """IQM and interval at each of `at_steps` (NaN where a run stops short of it)."""
     out: dict[str, float] = {}
     for step in cfg.at_steps:
         point = lo = hi = float("nan")
         if all(r.steps[0] <= step <= r.steps[-1] for r in group):
-            at = np.array([np.interp(step, r.steps, r.success) for r in group])
-            point, lo, hi = stratified_bootstrap_ci([at], iqm, cfg.ci, cfg.resamples, cfg.seed)
+            point, lo, hi = _iqm_at_step(cfg, group, step)
         out |= {f"iqm_{step}": point, f"iqm_{step}_low": lo, f"iqm_{step}_high": hi}
     return out
 
