@@ -17,7 +17,7 @@ import shutil
 from pathlib import Path
 
 from nerfrl.models.train import plot_quality
-from nerfrl.names import method_label
+from nerfrl.names import method_label, other_width
 from nerfrl.store import Store, resolve_root
 
 
@@ -29,12 +29,6 @@ def freeze_of(store: Store, pretrain_id: str, probe_id: str) -> dict:
         if man["inputs"].get("pretrain") == pretrain_id and man["inputs"].get("probe") == probe_id:
             found.append((man["created"], m.parent / "probes.json"))
     return json.loads(max(found)[1].read_text()) if found else {}
-
-
-def other_width(p: dict) -> int | None:
-    """A convnet encoder's width where it is not 32 (the first tables' width), else None."""
-    width = p.get("cnn_width", 32)
-    return width if p.get("cnn") == "convnet" and width != 32 else None
 
 
 def label(p: dict) -> str:
@@ -61,15 +55,15 @@ def main() -> None:
         "| per target (mlp) |"
     )
     print("| --- | --- | --- | --- | --- | --- | --- | --- | --- |")
-    new = [(ref, label(store.get(ref).manifest["params"])) for ref in args.ids]
+    probe_id = store.get(args.probe).id
+    new = [(a, label(a.manifest["params"])) for a in map(store.get, args.ids)]
     if args.keep is not None and args.keep.exists():
         for line in args.keep.read_text().splitlines()[2:]:
             if line.split("|")[1].strip() not in {name for _, name in new}:
                 print(line)
-    for ref, name in new:
-        a = store.get(ref)
+    for a, name in new:
         m, p = a.manifest["metrics"], a.manifest["params"]
-        f = freeze_of(store, a.id, store.get(args.probe).id)
+        f = freeze_of(store, a.id, probe_id)
         ran = json.loads((a.path / "checkpoints" / "index.json").read_text())["last"]
         targets = ", ".join(
             f"{k[len('other_mlp_') :]} {v:.2f}"

@@ -4,7 +4,9 @@ mujoco), so the CLI and experiment planning check names without importing either
 
 from __future__ import annotations
 
+from collections.abc import Mapping
 from dataclasses import dataclass
+from typing import Any
 
 ENV_NAMES: tuple[str, ...] = ("mug", "push", "door", "door-parts")
 """== nerfrl.envs.ENVS keys (a test holds them equal)."""
@@ -55,6 +57,13 @@ def method_label(encoder: str, decoder: str) -> str:
         if (m.encoder, m.decoder) == (encoder, decoder):
             return m.label
     return f"{decoder}+{encoder}"
+
+
+def other_width(config: Mapping[str, Any]) -> int | None:
+    """A pretrain config's convnet width where it is not 32 (the first tables' width, which
+    method names leave out), else None."""
+    width = int(config.get("cnn_width", 32))
+    return width if config.get("cnn") == "convnet" and width != 32 else None
 
 
 def state_label(state: str) -> str:

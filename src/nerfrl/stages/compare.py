@@ -18,6 +18,7 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 from nerfrl.errors import ConfigError, check_fields
+from nerfrl.names import other_width
 
 if TYPE_CHECKING:
     import numpy as np
@@ -78,9 +79,8 @@ def label(info: Any, encoder: EncoderInfo | None) -> str:
     name = info.method
     if encoder is not None and encoder.config.get("epochs") == 0:
         name += ", untrained"
-    if encoder is not None and encoder.config.get("cnn") == "convnet":
-        width = encoder.config.get("cnn_width", 32)
-        name += f", width {width}" if width != 32 else ""
+    if encoder is not None and (width := other_width(encoder.config)):
+        name += f", width {width}"
     return name + (" (standardised)" if info.state is None and info.normalize else "")
 
 
