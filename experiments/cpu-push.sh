@@ -13,9 +13,8 @@ NERFRL=${NERFRL:-.venv/bin/nerfrl}
 # shellcheck source=experiments/study.sh
 . "$(dirname "$0")/study.sh"
 out="docs/results/push/table"
-py="$(dirname "$NERFRL")/python"
 queue=$(mktemp)
-mkdir -p "$out/runs"
+mkdir -p "$out"
 rows=${ROWS-comp-nerf global-nerf comp-conv}
 frozen=()
 if [ -n "$rows" ]; then
@@ -26,9 +25,7 @@ if [ -n "$rows" ]; then
   for pre in "${pretrains[@]}"; do
     frozen+=("$($NERFRL freeze --from "$pre" --probe-data "$other")")
   done
-  "$py" experiments/representation_table.py --out "$out" --probe "$other" "${pretrains[@]}" \
-    --keep "$out/representation.md" > "$queue.md"
-  mv "$queue.md" "$out/representation.md"
+  representation_rows "$out" "$other" "${pretrains[@]}"
 fi
 every=(--eval-every "${EVAL_EVERY:-50000}")
 single=(--env push --single-shape --steps "${STEPS:-1000000}" "${every[@]}")
@@ -44,7 +41,4 @@ done >> "$queue"
 echo "--state random ${single[*]}" >> "$queue"
 echo "--state random --env push --steps ${ENC_STEPS:-1000000} ${every[*]}" >> "$queue"
 mapfile -t ids < <(run_lanes "$queue" "push-rl")
-at=(--at-steps 250000 --at-steps 500000 --at-steps 1000000)
-$NERFRL compare "${ids[@]}" --preset cpu "${at[@]}" --out "$out"
-cp "$out/runs.csv" "$out/runs/$(date +%F-%H%M).csv"
-"$py" experiments/pool_runs.py --out "$out" "${at[@]}" "$out"/runs/*.csv
+pool_runs "$out" --at-steps 250000 --at-steps 500000 --at-steps 1000000 "${ids[@]}"

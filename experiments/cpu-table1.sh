@@ -28,10 +28,7 @@ for pre in "${pretrains[@]}"; do
   frozen+=("$($NERFRL freeze --from "$pre" --probe-data "$other")")
 done
 mkdir -p "$out"
-py="$(dirname "$NERFRL")/python"
-"$py" experiments/representation_table.py --out "$out" --probe "$other" "${pretrains[@]}" \
-  --keep "$out/representation.md" > "$queue.md"
-mv "$queue.md" "$out/representation.md"
+representation_rows "$out" "$other" "${pretrains[@]}"
 steps=(--steps "${STEPS:-300000}" --eval-every "${EVAL_EVERY:-30000}")
 for s in ${SEEDS:-0 1 2}; do
   for f in "${frozen[@]}"; do echo "--encoder $f --normalize --seed $s ${steps[*]}"; done
@@ -39,8 +36,4 @@ for s in ${SEEDS:-0 1 2}; do
 done > "$queue"
 echo "--state random --env $env ${steps[*]}" >> "$queue"
 mapfile -t ids < <(run_lanes "$queue" "t1-rl-$env")
-at=(--at-steps 61440 --at-steps 122880 --at-steps 300000)
-$NERFRL compare "${ids[@]}" --preset cpu "${at[@]}" --out "$out"
-mkdir -p "$out/runs"
-cp "$out/runs.csv" "$out/runs/$(date +%F-%H%M).csv"
-"$py" experiments/pool_runs.py --out "$out" "${at[@]}" "$out"/runs/*.csv
+pool_runs "$out" --at-steps 61440 --at-steps 122880 --at-steps 300000 "${ids[@]}"

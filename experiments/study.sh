@@ -27,3 +27,24 @@ run_lanes() {
   wait
   for core in $lanes; do cat "$queue.$core"; done
 }
+
+# representation_rows OUT PROBE PRETRAIN_ID...: OUT/representation.md with these pretrains'
+# rows, the rows of the table already there for encoders not measured now kept (figures too)
+representation_rows() {
+  local out=$1 probe=$2 tmp; tmp=$(mktemp)
+  "$(dirname "$NERFRL")/python" experiments/representation_table.py --out "$out" \
+    --probe "$probe" "${@:3}" --keep "$out/representation.md" > "$tmp"
+  mv "$tmp" "$out/representation.md"
+}
+
+# pool_runs OUT [--at-steps S]... PPO_ID...: compare the runs into OUT, keep their curves as
+# OUT/runs/DATE.csv, then draw OUT's figures and tables from every OUT/runs/*.csv (the runs of
+# earlier machines, whose stores are gone, too)
+pool_runs() {
+  local out=$1 at=() ; shift
+  while [ "${1:-}" = --at-steps ]; do at+=("$1" "$2"); shift 2; done
+  $NERFRL compare "$@" --preset cpu "${at[@]}" --out "$out"
+  mkdir -p "$out/runs"
+  cp "$out/runs.csv" "$out/runs/$(date +%F-%H%M).csv"
+  "$(dirname "$NERFRL")/python" experiments/pool_runs.py --out "$out" "${at[@]}" "$out"/runs/*.csv
+}
