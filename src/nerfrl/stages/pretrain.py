@@ -107,8 +107,8 @@ PRESETS: dict[str, dict[str, object]] = {
             "samples": 32, "width": 128, "depth": 4, "freqs": 4, "condition": "every",
             "rgb_bias": 0.0, "cnn": "convnet", "pool": "flatten", "enc_res": 0, "norm": "group",
             "merge": "concat",
-            # width 8: door PPO 0.93 on both seeds at 61,440 (width 32: 0.43, 0.80), probes 0.70
-            # (0.65), +4.20 dB (+5.10); PPO at 0.56 of keypoint PPO (0.35; docs/speed.md)
+            # width 8: door PPO 0.93, 0.97 at 61,440 (width 32: 0.43, 0.80), probes 0.70 (0.65),
+            # +4.20 dB (+5.10); PPO at 0.56-0.70 of keypoint PPO (width 32: 0.35; docs/speed.md)
             "cnn_width": 8,
             "balance": "objects", "dilate": 10, "mask_weight": 1.0, "fg_fraction": 0.8,
             "field_cube": 0.0, "report_every": 300, "report_geometry": 4,

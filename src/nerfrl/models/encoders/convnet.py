@@ -21,7 +21,8 @@ def widths(width: int) -> tuple[int, int, int, int]:
 class ConvNet(nn.Module):
     """4x4 stride-2 convolutions (`width` = 32: 32, 64, 128, 128 channels) with ReLU: a 64x64
     view becomes a 4x4 map whose cells still say where in the image an object is. The arithmetic
-    grows with width squared: 16 is ~2.5x faster on one core. `norm`: batch | group | none.
+    grows with width squared (one core, an observation of 8 views: 7.3-7.6 ms at 32, 3.4-3.5 at
+    16, 2.0-2.6 at 8; docs/speed.md). `norm`: batch | group | none.
 
     x: [B, 3, H, W] -> [B, 4 width, H/16, W/16].
     """
