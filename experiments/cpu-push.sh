@@ -1,12 +1,12 @@
 #!/usr/bin/env bash
 # Push at CPU scale: expert keypoints and object poses on the single-shape task (the paper's
 # appendix: keypoints exist only there), SEEDS seeds each to STEPS, and the `cpu` encoders of ROWS
-# (pretrain decoders, multi-shape, beside the untrained encoder) with ENC_SEEDS seeds to ENC_STEPS;
+# (methods of the experiment files, multi-shape, beside the untrained encoder) with ENC_SEEDS seeds to ENC_STEPS;
 # random actions on both variants. The sparse reward needs on the order of a million steps.
 # Lanes pinned to one core each; everything in the store is reused, so rerunning resumes.
 # Writes docs/results/push/table/: this store's curves as runs/DATE.csv, the figures and tables
 # of every runs/*.csv (earlier machines' runs too), representation.md when ROWS is set.
-#   [SEEDS="0 1 2"] [STEPS=1000000] [EVAL_EVERY=50000] [ROWS="comp-nerf global-nerf comp-conv"]
+#   [SEEDS="0 1 2"] [STEPS=1000000] [EVAL_EVERY=50000] [ROWS="comp+image global+image conv-c"]
 #   [ENC_SEEDS="0 1"] [ENC_STEPS=1000000] [LANES="0 1"] experiments/cpu-push.sh
 set -euo pipefail
 NERFRL=${NERFRL:-.venv/bin/nerfrl}
@@ -15,11 +15,11 @@ NERFRL=${NERFRL:-.venv/bin/nerfrl}
 out="docs/results/push/table"
 queue=$(mktemp)
 mkdir -p "$out"
-rows=${ROWS-comp-nerf global-nerf comp-conv}
+rows=${ROWS-comp+image global+image conv-c}
 frozen=()
 if [ -n "$rows" ]; then
   study_inputs push
-  for d in $rows; do echo "--data $data --encoder image --decoder $d"; done > "$queue"
+  for r in $rows; do a=$(pretrain_args "$r"); echo "--data $data $a"; done > "$queue"
   echo "--data $data --encoder image --decoder comp-nerf --epochs 0" >> "$queue"  # untrained
   mapfile -t pretrains < <(run_lanes "$queue" "push-pre" pretrain)
   for pre in "${pretrains[@]}"; do

@@ -8,7 +8,7 @@
 # Writes docs/results/ENV/table1/: representation.md (+ figures), this store's curves as
 # runs/DATE.csv, and the figure and tables of every runs/*.csv (earlier machines' runs too).
 # CNN_WIDTH: the image encoder's convnet width; 32, that of the committed door rows.
-#   [ROWS="comp-nerf comp-conv ..."] [SEEDS="0 1 2"] [STEPS=300000] [EVAL_EVERY=30000]
+#   [ROWS="comp+image conv-c ..."] [SEEDS="0 1 2"] [STEPS=300000] [EVAL_EVERY=30000]
 #   [CNN_WIDTH=32] [LANES="0 1"] experiments/cpu-table1.sh [ENV]
 set -euo pipefail
 NERFRL=${NERFRL:-.venv/bin/nerfrl}
@@ -17,10 +17,19 @@ NERFRL=${NERFRL:-.venv/bin/nerfrl}
 env=${1:-door}
 out="docs/results/$env/table1"
 study_inputs "$env"
-rows=${ROWS:-comp-nerf comp-conv global-conv global-nerf}
+rows=${ROWS:-comp+image conv-c conv-g global+image}
 queue=$(mktemp)
 width="--cnn-width ${CNN_WIDTH:-32}"
-for d in $rows; do echo "--data $data --encoder image --decoder $d $width"; done > "$queue"
+# CURL: a step costs a tenth of a NeRF step (32 against ~3.3 steps/s on one core), so its budget
+# of equal core-minutes is ten times the steps. Multi-CURL's pairs are the perturbed views.
+for r in $rows; do
+  a=$(pretrain_args "$r") d=$data
+  case $r in
+    curl) a+=" --epochs 50 --steps 30000 --report-every 3000" ;;
+    multi-curl) d=$($NERFRL collect "$env" --preset cpu --seed 0 --perturbed-views) ;;
+  esac
+  echo "--data $d $a $width"
+done > "$queue"
 echo "--data $data --encoder image --decoder comp-nerf --epochs 0 $width" >> "$queue"  # untrained
 mapfile -t pretrains < <(run_lanes "$queue" "t1-pre-$env" pretrain)
 frozen=()

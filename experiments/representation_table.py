@@ -50,7 +50,7 @@ def main() -> None:
     args.out.mkdir(parents=True, exist_ok=True)
     print(
         "| encoder | steps | train min (measured) | last epoch "
-        "| loss-region PSNR (mean image) | gain "
+        "| loss-region PSNR (mean image; contrastive: held-out top-1) | gain "
         "| full PSNR (mean) | probes on another seed: mlp / knn / linear mean R^2 "
         "| per target (mlp) |"
     )
@@ -77,6 +77,8 @@ def main() -> None:
                 f"| {m['psnr_full']:.1f} ({m['mean_psnr_full']:.1f})"
             )
             if "psnr_region" in m
+            else f"top-1 {m['val_accuracy']:.2f} (chance {m['val_chance']:.2f}) | - | -"
+            if "val_accuracy" in m
             else "- | - | -"
         )
         probes = " / ".join(

@@ -10,6 +10,16 @@ study_inputs() {
   other=$($NERFRL collect "$1" --n 1000 --seed 1)
 }
 
+# pretrain_args ROW: the encoder and decoder flags of ROW, a method of the experiment files
+# (comp+image, comp+field, global+image, conv-c, conv-g, curl, multi-curl)
+pretrain_args() {
+  "$(dirname "$NERFRL")/python" -c 'import sys; from nerfrl.names import METHODS
+m = METHODS.get(sys.argv[1])
+if m is None or m.encoder is None:
+    sys.exit(f"unknown row {sys.argv[1]!r}; valid: " + " ".join(k for k, v in METHODS.items() if v.encoder))
+print(f"--encoder {m.encoder} --decoder {m.decoder}")' "$1"
+}
+
 # run_lanes QUEUE NAME [CMD]: runs the argument lines of the file QUEUE as `nerfrl CMD LINE
 # --preset cpu` (CMD: ppo) in one lane per core of LANES (default "0 1"), each pinned to its
 # core, each taking the next line when its run ends; prints the runs' ids (lane by lane).

@@ -61,9 +61,10 @@ def method_label(encoder: str, decoder: str) -> str:
 
 def other_width(config: Mapping[str, Any]) -> int | None:
     """A pretrain config's convnet width where it is not 32 (the first tables' width, which
-    method names leave out), else None."""
+    method names leave out), else None; a field encoder has no convnet."""
     width = int(config.get("cnn_width", 32))
-    return width if config.get("cnn") == "convnet" and width != 32 else None
+    image = config.get("encoder", "image") == "image" and config.get("cnn") == "convnet"
+    return width if image and width != 32 else None
 
 
 def state_label(state: str) -> str:

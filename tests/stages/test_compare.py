@@ -180,3 +180,9 @@ def test_a_convnet_of_another_width_is_its_own_method() -> None:
     assert named(cnn="convnet") == named(cnn="convnet", cnn_width=32) == named(cnn="resnet18",
                                                                                cnn_width=16)
     assert named(cnn="convnet", cnn_width=16) == "NeRF-RL comp.+image, width 16 (standardised)"
+    field_info = PolicyInfo({"env": "door", "seed": 0, "normalize": True}, "NeRF-RL comp.+field",
+                            {}, 8, {})  # fmt: skip
+    field_config = {"encoder": "field", "cnn": "convnet", "cnn_width": 8}
+    field = compare.label(field_info, EncoderInfo(encoder="field", spec={}, decoder="comp-nerf",
+                                                  config=field_config))  # fmt: skip
+    assert field == "NeRF-RL comp.+field (standardised)"  # a field encoder has no convnet width

@@ -65,6 +65,9 @@ def test_contrastive_pretrain_marks_best_by_validation_loss(data_dir: Path, tmp_
     index = json.loads((tmp_path / "checkpoints" / "index.json").read_text())
     assert index["metric"] == "val_infonce" and index["epochs"] == [1, 2]
     assert "val_infonce" in metrics and metrics["steps"] == 2
+    rows = json.loads((tmp_path / "report.json").read_text())
+    for row in rows:  # the report's contrastive score: top-1 among the batch, beside chance
+        assert 0.0 <= row["val_accuracy"] <= 1.0 and 0.0 < row["val_chance"] <= 0.5
 
 
 def test_unknown_decoder_fails_before_writing(data_dir: Path, tmp_path: Path) -> None:

@@ -50,8 +50,8 @@ def stretched_pose_frame(saved: dict[str, Any]) -> bool:
 
 
 # The report's numbers shown in progress lines and repeated for the untrained encoder.
-HEADLINE = ("psnr_region", "psnr_full", "psnr_region_gain", "linear_r2_mean", "knn_r2_mean",
-            "mlp_r2_mean", "iou_mean")  # fmt: skip
+HEADLINE = ("psnr_region", "psnr_full", "psnr_region_gain", "val_accuracy", "linear_r2_mean",
+            "knn_r2_mean", "mlp_r2_mean", "iou_mean")  # fmt: skip
 
 
 def resolve_device(device: str) -> torch.device:
@@ -127,8 +127,9 @@ def plot_loss(path: Path, steps: list[int], losses: list[float]) -> None:
 
 
 def plot_quality(path: Path, rows: list[dict[str, float]]) -> None:
-    """Time to quality: loss-region PSNR gain over the mean image, each object's mean MLP probe
-    R^2 (held-out episodes) and each object's share of the region's error against steps."""
+    """Time to quality: loss-region PSNR gain over the mean image (a contrastive objective: its
+    held-out top-1 accuracy), each object's mean MLP probe R^2 (held-out episodes) and each
+    object's share of the region's error against steps."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -140,6 +141,10 @@ def plot_quality(path: Path, rows: list[dict[str, float]]) -> None:
         axes[0].plot(steps, [r["psnr_region_gain"] for r in rows], "o-", ms=3)
         axes[0].axhline(0, color="grey", lw=0.8, ls="--")
     axes[0].set(xlabel="step", ylabel="loss-region PSNR - mean image (dB)")
+    if "val_accuracy" in rows[0]:
+        axes[0].plot(steps, [r["val_accuracy"] for r in rows], "o-", ms=3)
+        axes[0].axhline(rows[0]["val_chance"], color="grey", lw=0.8, ls="--")
+        axes[0].set(ylabel="held-out top-1 accuracy (dashed: chance)", ylim=(0, 1))
     probe = "mlp" if any(k.startswith("mlp_") for k in rows[0]) else "linear"
     objects = sorted({k.split("_")[1] for k in rows[0] if k.startswith(f"{probe}_")} - {"r2"})
     for obj in objects:
@@ -252,6 +257,7 @@ def train(cfg: Any, ds: Dataset, out_dir: Path, progress: bool = True) -> dict[s
                **reporter(average.model, device)}  # fmt: skip
         if not model.decoder.reconstructs:
             row |= evaluate(average.model, to_batch(ds, reporter.pick, device))[0]
+            row["val_chance"] = 1 / len(reporter.pick)  # top-1 of one positive among the batch
         rows.append(row)
         (out_dir / "report.json").write_text(json.dumps(rows, indent=1))
         if progress:
