@@ -32,10 +32,11 @@ def freeze_of(store: Store, pretrain_id: str, probe_id: str) -> dict:
 
 
 def label(p: dict) -> str:
-    """A pretrain's row name: the method, untrained, and a convnet width other than 32."""
+    """A pretrain's row name as `compare` names its runs' method: the method, untrained, and a
+    convnet width other than 32."""
     width = other_width(p)
-    return (method_label(p["encoder"], p["decoder"]) + (" (untrained)" if p["epochs"] == 0 else "")
-            + (f" (width {width})" if width else ""))
+    return (method_label(p["encoder"], p["decoder"]) + (", untrained" if p["epochs"] == 0 else "")
+            + (f", width {width}" if width else ""))
 
 
 def main() -> None:
@@ -89,7 +90,8 @@ def main() -> None:
             f"| {probes} | {targets} |"
         )
         width = other_width(p)
-        tag = (f"{p['decoder']}{'-untrained' if p['epochs'] == 0 else ''}"
+        tag = (f"{'field-' if p['encoder'] == 'field' else ''}{p['decoder']}"
+               f"{'-untrained' if p['epochs'] == 0 else ''}"
                + (f"-width{width}" if width else ""))
         if (a.path / "report.json").exists():
             rows = json.loads((a.path / "report.json").read_text())

@@ -186,3 +186,23 @@ def test_a_convnet_of_another_width_is_its_own_method() -> None:
     field = compare.label(field_info, EncoderInfo(encoder="field", spec={}, decoder="comp-nerf",
                                                   config=field_config))  # fmt: skip
     assert field == "NeRF-RL comp.+field (standardised)"  # a field encoder has no convnet width
+
+
+def test_results_table_joins_each_method_with_its_representation_row(tmp_path: Path) -> None:
+    from experiments.results_table import table
+
+    cfg = compare.Config(resamples=300, at_steps=(100, 400))
+    compare.run(cfg, _fake_runs(tmp_path), tmp_path)
+    head = "| encoder | steps | min | epoch | psnr | gain | full | probes | per target |\n|---|\n"
+    (tmp_path / "representation.md").write_text(
+        head + "| NeRF-RL comp.+image | 3000 | 15.1 | 5 | 22.3 (18.1) | +4.2 | 25.2 (21.1) "
+        "| 0.70 / 0.54 / 0.73 | pusher_x 1.00 |\n")
+    summary = {r["method"]: r for r in csv.DictReader((tmp_path / "summary.csv").open())}
+    lines = table(tmp_path, [100, 400]).splitlines()
+    assert len(lines) == 2 + len(CURVES)
+    for line, (method, runs) in zip(lines[2:], CURVES.items(), strict=True):
+        row = summary[method]
+        iqm = f"{float(row['iqm_100']):.2f} [{float(row['iqm_100_low']):.2f}, " \
+              f"{float(row['iqm_100_high']):.2f}]"
+        report = "| +4.2 dB | 0.70 |" if method.startswith("NeRF") else "| - | - |"
+        assert line == f"| {method} | {len(runs)} {report} {iqm} | - | {float(row['auc']):.2f} |"
