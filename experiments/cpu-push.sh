@@ -1,8 +1,8 @@
 #!/usr/bin/env bash
 # Push at CPU scale: expert keypoints and object poses on the single-shape task (the paper's
 # appendix: keypoints exist only there), SEEDS seeds each to STEPS, and the `cpu` encoders of ROWS
-# (methods of the experiment files, multi-shape, beside the untrained encoder) with ENC_SEEDS seeds to ENC_STEPS;
-# random actions on both variants. The sparse reward needs on the order of a million steps.
+# (methods of the experiment files, multi-shape, beside the untrained encoder) with ENC_SEEDS
+# seeds to ENC_STEPS; random actions on both variants. The sparse reward needs on the order of a million steps.
 # Lanes pinned to one core each; everything in the store is reused, so rerunning resumes.
 # Writes docs/results/push/table/: this store's curves as runs/DATE.csv, the figures and tables
 # of every runs/*.csv (earlier machines' runs too), representation.md when ROWS is set.
