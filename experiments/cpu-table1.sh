@@ -6,7 +6,8 @@
 # keypoints and random actions, SEEDS seeds each to STEPS. Pretrainings and PPO runs go through
 # lanes pinned to one core each; everything in the store is reused, so rerunning resumes.
 # Writes docs/results/ENV/table1/: representation.md (+ figures), this store's curves as
-# runs/DATE.csv, and the figure and tables of every runs/*.csv (earlier machines' runs too).
+# runs/DATE.csv, the figure and tables of every runs/*.csv (earlier machines' runs too), and
+# mask-perturbation.md (every encoder run of STEPS in the store, evaluated with perturbed masks).
 # CNN_WIDTH: the image encoder's convnet width; 32, that of the committed door rows.
 #   [ROWS="comp+image conv-c ..."] [SEEDS="0 1 2"] [STEPS=300000] [EVAL_EVERY=30000]
 #   [CNN_WIDTH=32] [LANES="0 1"] experiments/cpu-table1.sh [ENV]
@@ -20,14 +21,10 @@ study_inputs "$env"
 rows=${ROWS:-comp+image conv-c conv-g global+image}
 queue=$(mktemp)
 width="--cnn-width ${CNN_WIDTH:-32}"
-# CURL: a step costs a tenth of a NeRF step (32 against ~3.3 steps/s on one core), so its budget
-# of equal core-minutes is ten times the steps. Multi-CURL's pairs are the perturbed views.
+# Multi-CURL's pairs are the perturbed views (CURL's budget of equal core-minutes is the preset's)
 for r in $rows; do
   a=$(pretrain_args "$r") d=$data
-  case $r in
-    curl) a+=" --epochs 50 --steps 30000 --report-every 3000" ;;
-    multi-curl) d=$($NERFRL collect "$env" --preset cpu --seed 0 --perturbed-views) ;;
-  esac
+  [ "$r" = multi-curl ] && d=$($NERFRL collect "$env" --preset cpu --seed 0 --perturbed-views)
   echo "--data $d $a $width"
 done > "$queue"
 echo "--data $data --encoder image --decoder comp-nerf --epochs 0 $width" >> "$queue"  # untrained
@@ -46,3 +43,8 @@ done > "$queue"
 echo "--state random --env $env ${steps[*]}" >> "$queue"
 mapfile -t ids < <(run_lanes "$queue" "t1-rl-$env")
 pool_runs "$out" --at-steps 61440 --at-steps 122880 --at-steps 300000 "${ids[@]}"
+# the mask-perturbation appendix: each encoder run's best checkpoint without, with low and high
+py="$(dirname "$NERFRL")/python"
+"$py" experiments/mask_table.py --queue "${ids[@]}" > "$queue"
+run_lanes "$queue" "t1-eval-$env" eval > /dev/null
+"$py" experiments/mask_table.py --env "$env" --steps "${STEPS:-300000}" > "$out/mask-perturbation.md"

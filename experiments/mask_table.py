@@ -1,8 +1,10 @@
 """The mask-perturbation table (the paper's appendix): for each method, the test success of its
 policies evaluated at their best checkpoint without, with low (2) and with high (6 patches per
-object and view) mask perturbation, from the `eval` artifacts of the given ppo runs.
+object and view) mask perturbation, from the `eval` artifacts of the store's encoder ppo runs of
+one env and step budget; `--queue` prints the `nerfrl eval` arguments that measure given runs.
 
-    python experiments/mask_table.py PPO_ID ... > docs/results/door/table1/mask-perturbation.md
+    python experiments/mask_table.py --queue PPO_ID ... > queue   # then: nerfrl eval LINE
+    python experiments/mask_table.py --env door --steps 61440 > .../mask-perturbation.md
 """
 
 from __future__ import annotations
@@ -13,7 +15,7 @@ import json
 from nerfrl.models.records import EncoderInfo
 from nerfrl.rl.policy import PolicyInfo
 from nerfrl.stages.compare import label
-from nerfrl.store import Store, resolve_root
+from nerfrl.store import Artifact, Store, resolve_root
 
 LEVELS = ("none", "low", "high")
 
@@ -31,18 +33,40 @@ def evals_of(store: Store, ppo_id: str) -> dict[str, dict]:
     return {level: result for level, (_, result) in found.items()}
 
 
+def encoder_runs(store: Store, env: str, steps: int) -> list[Artifact]:
+    """The store's ppo runs of `env` with `steps` whose policy reads a frozen encoder, oldest
+    first."""
+    runs = [a for a in store.artifacts("ppo") if a.manifest.get("env") == env
+            and a.manifest["params"].get("steps") == steps and "encoder" in a.manifest["inputs"]]
+    return sorted(runs, key=lambda a: a.manifest["created"])
+
+
+def queue(store: Store, ids: list[str]) -> list[str]:
+    """`nerfrl eval` arguments measuring each encoder run of `ids` at every level (state
+    policies see no masks)."""
+    runs = [a for a in map(store.get, ids) if "encoder" in a.manifest["inputs"]]
+    return [f"--policy {a.id} --checkpoint best --mask-perturb {lv}" for a in runs for lv in LEVELS]
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("ids", nargs="+", help="ppo artifact ids")
+    ap.add_argument("ids", nargs="*", help="with --queue: ppo artifact ids")
+    ap.add_argument("--queue", action="store_true", help="print eval arguments for ids")
+    ap.add_argument("--env")
+    ap.add_argument("--steps", type=int)
     ap.add_argument("--store", default=None)
     args = ap.parse_args()
     store = Store(resolve_root(args.store))
+    if args.queue:
+        print("\n".join(queue(store, args.ids)))
+        return
+    if args.env is None or args.steps is None:
+        ap.error("the table needs --env and --steps")
     rows: dict[str, list[tuple[int, dict[str, dict]]]] = {}
-    for ref in args.ids:
-        run = store.get(ref)
-        encoder = run.manifest["inputs"].get("encoder")
+    for run in encoder_runs(store, args.env, args.steps):
+        encoder = run.manifest["inputs"]["encoder"]
         info = PolicyInfo.read(run.path)
-        name = label(info, EncoderInfo.read(store.get(encoder).path) if encoder else None)
+        name = label(info, EncoderInfo.read(store.get(encoder).path))
         evals = evals_of(store, run.id)
         if evals:  # runs without an eval yet are left out, not shown as gaps
             rows.setdefault(name, []).append((int(info.config["seed"]), evals))

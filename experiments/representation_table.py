@@ -16,6 +16,8 @@ import json
 import shutil
 from pathlib import Path
 
+from results_table import representation
+
 from nerfrl.models.train import plot_quality
 from nerfrl.names import method_label, other_width
 from nerfrl.store import Store, resolve_root
@@ -31,12 +33,15 @@ def freeze_of(store: Store, pretrain_id: str, probe_id: str) -> dict:
     return json.loads(max(found)[1].read_text()) if found else {}
 
 
-def label(p: dict) -> str:
-    """A pretrain's row name as `compare` names its runs' method: the method, untrained, and a
-    convnet width other than 32."""
-    width = other_width(p)
-    return (method_label(p["encoder"], p["decoder"]) + (", untrained" if p["epochs"] == 0 else "")
+def names(p: dict) -> tuple[str, str]:
+    """A pretrain's row name as `compare` names its runs' method (the method, untrained, a
+    convnet width other than 32) and the tag of its figures' file names."""
+    width, untrained = other_width(p), p["epochs"] == 0
+    name = (method_label(p["encoder"], p["decoder"]) + (", untrained" if untrained else "")
             + (f", width {width}" if width else ""))
+    tag = (("field-" if p["encoder"] == "field" else "") + p["decoder"]
+           + ("-untrained" if untrained else "") + (f"-width{width}" if width else ""))
+    return name, tag
 
 
 def main() -> None:
@@ -57,13 +62,13 @@ def main() -> None:
     )
     print("| --- | --- | --- | --- | --- | --- | --- | --- | --- |")
     probe_id = store.get(args.probe).id
-    new = [(a, label(a.manifest["params"])) for a in map(store.get, args.ids)]
-    if args.keep is not None and args.keep.exists():
-        for line in args.keep.read_text().splitlines()[2:]:
-            if line.split("|")[1].strip() not in {name for _, name in new}:
-                print(line)
-    for a, name in new:
-        m, p = a.manifest["metrics"], a.manifest["params"]
+    new = [(a, *names(a.manifest["params"])) for a in map(store.get, args.ids)]
+    kept = representation(args.keep) if args.keep is not None and args.keep.exists() else {}
+    for name, cells in kept.items():
+        if name not in {name for _, name, _ in new}:
+            print("| " + " | ".join(cells) + " |")
+    for a, name, tag in new:
+        m = a.manifest["metrics"]
         f = freeze_of(store, a.id, probe_id)
         ran = json.loads((a.path / "checkpoints" / "index.json").read_text())["last"]
         targets = ", ".join(
@@ -89,10 +94,6 @@ def main() -> None:
             f"| {name} | {m['steps']} | {m['train_minutes']:.1f} | {ran} | {psnr} "
             f"| {probes} | {targets} |"
         )
-        width = other_width(p)
-        tag = (f"{'field-' if p['encoder'] == 'field' else ''}{p['decoder']}"
-               f"{'-untrained' if p['epochs'] == 0 else ''}"
-               + (f"-width{width}" if width else ""))
         if (a.path / "report.json").exists():
             rows = json.loads((a.path / "report.json").read_text())
             plot_quality(args.out / f"quality_{tag}.png", rows)

@@ -16,15 +16,19 @@ def test_presets_override_fields_with_valid_values_only(name: str) -> None:
     stage = stages.load(name)
     assert set(stage.presets) == {"tiny", "cpu", "paper"}
     defaults = {f.name: f.default for f in dataclasses.fields(stage.config)}
-    for preset, entry in stage.presets.items():
-        flat = {}
+    def flat(entry: dict, where: str) -> dict[str, tuple[str, object]]:
+        out = {}
         for key, value in entry.items():
-            if isinstance(value, dict):  # a per-env block
-                assert key in ENV_NAMES, (preset, key)
-                flat |= {f"{key}.{k}": (k, v) for k, v in value.items()}
+            if isinstance(value, dict):  # a per-env block, or one per value of a preset key
+                field, _, choice = key.partition("=")
+                assert key in ENV_NAMES or (field in stage.preset_keys and choice), (where, key)
+                out |= flat(value, f"{where}.{key}")
             else:
-                flat[key] = (key, value)
-        for where, (field, value) in flat.items():
+                out[f"{where}.{key}"] = (key, value)
+        return out
+
+    for preset, entry in stage.presets.items():
+        for where, (field, value) in flat(entry, preset).items():
             assert field in defaults, (preset, where)
             assert value != defaults[field], f"{name} {preset}: {where} restates the default"
         for env in ENV_NAMES:  # builds, so every value passes the Config's range checks

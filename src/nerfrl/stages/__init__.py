@@ -2,7 +2,8 @@
 
 A stage module defines ``VERSION`` (bumped when its output changes), ``INPUTS`` (input slot ->
 upstream stage), ``SUMMARY`` (parameters shown by ``nerfrl ls``), a frozen dataclass ``Config``
-with the paper's defaults, ``PRESETS`` (data, not code paths) and
+with the paper's defaults, ``PRESETS`` (data, not code paths: an entry may hold a block per env
+and, for each field of ``PRESET_KEYS``, a block per value, "decoder=curl"), and
 ``run(cfg, inputs, out_dir) -> metrics`` (and, optionally, ``check(cfg, inputs)``, which raises
 ConfigError before the store changes, and ``RESUMABLE = True``: a killed run's work folder is
 handed to the next run of the same id), where ``inputs`` maps each input slot and each
@@ -91,11 +92,19 @@ class Stage:
                 raise ConfigError(
                     f"unknown preset {preset!r} for {self.name}; valid: {', '.join(self.presets)}"
                 )
-            entry = self.presets[preset]
-            chosen |= {k: (v, f"preset {preset}") for k, v in entry.items()
-                       if not isinstance(v, Mapping)}  # fmt: skip
-            if env is not None and isinstance(entry.get(env), Mapping):
-                chosen |= {k: (v, f"preset {preset}:{env}") for k, v in entry[env].items()}
+            scopes = [(self.presets[preset], f"preset {preset}")]
+            if env is not None and isinstance(scopes[0][0].get(env), Mapping):
+                scopes.append((scopes[0][0][env], f"preset {preset}:{env}"))
+            for entry, source in scopes:
+                chosen |= {k: (v, source) for k, v in entry.items() if not isinstance(v, Mapping)}
+            for field in self.preset_keys:  # "decoder=curl" blocks, after the env's
+                given = [v[field] for _, v in layers if v.get(field) is not None]
+                value = given[-1] if given else chosen.get(field, (self._default(field), ""))[0]
+                for entry, source in list(scopes):
+                    block = entry.get(f"{field}={value}")
+                    if isinstance(block, Mapping):
+                        where = f"{source}:{field}={value}"
+                        chosen |= {k: (v, where) for k, v in block.items()}
         for source, values in layers:
             chosen |= {k: (v, source) for k, v in values.items() if v is not None}
         if env is not None and "env" in self.field_names:
@@ -112,6 +121,15 @@ class Stage:
     @property
     def field_names(self) -> set[str]:
         return {f.name for f in dataclasses.fields(self.config)}
+
+    @property
+    def preset_keys(self) -> tuple[str, ...]:
+        """Fields whose value picks a preset block ("decoder=curl"), from the module's
+        PRESET_KEYS."""
+        return tuple(getattr(self.module, "PRESET_KEYS", ()))
+
+    def _default(self, field: str) -> Any:
+        return next(f.default for f in dataclasses.fields(self.config) if f.name == field)
 
     def run(
         self,

@@ -97,6 +97,9 @@ class Config:
 _CPU_DOOR: dict[str, object] = {"field": "triplane", "width": 64, "rays": 128, "lr_final": 0.1,
                                 "pose": True, "steps": 3000}  # fmt: skip
 
+# A preset block "decoder=NAME" applies to that decoder's runs (after the env's block).
+PRESET_KEYS = ("decoder",)
+
 # tiny: a smoke test in seconds. cpu: what learns most per step on a 2-core CPU, with step
 # budgets (docs/representation.md). paper: the authors' architecture and loss region.
 PRESETS: dict[str, dict[str, object]] = {
@@ -117,8 +120,10 @@ PRESETS: dict[str, dict[str, object]] = {
             "grid": 16, "field_features": 16,
             "checkpoints": (1, 2, 4, 6),
             # each budget: the study's minutes at the steps/s it assumes (docs/speed.md)
-            # door: 28 minutes at ~1.8 steps/s of one core
-            "door": _CPU_DOOR,
+            # door: 15 minutes of one core at ~3.3 steps/s (width 8); CURL makes 32 steps/s
+            # there, so the NeRF's core-minutes are ten times the steps
+            "door": {**_CPU_DOOR,
+                     "decoder=curl": {"epochs": 50, "steps": 30000, "report_every": 3000}},
             # door-parts: 8 scenes a step, 1.7x the steps a minute of 12 (docs/representation.md)
             "door-parts": {**_CPU_DOOR, "batch": 8},
             # push: 45 minutes at ~1.0 steps/s
