@@ -7,7 +7,8 @@
 # lanes pinned to one core each; everything in the store is reused, so rerunning resumes.
 # Writes docs/results/ENV/table1/: representation.md (+ figures), this store's curves as
 # runs/DATE.csv, the figure and tables of every runs/*.csv (earlier machines' runs too), and
-# mask-perturbation.md (every encoder run of STEPS in the store, evaluated with perturbed masks).
+# mask-perturbation.md (every encoder run of STEPS in the store, evaluated with perturbed masks;
+# the rows of methods this store does not hold kept).
 # CNN_WIDTH: the image encoder's convnet width; 32, that of the committed door rows.
 #   [ROWS="comp+image conv-c ..."] [SEEDS="0 1 2"] [STEPS=300000] [EVAL_EVERY=30000]
 #   [CNN_WIDTH=32] [LANES="0 1"] experiments/cpu-table1.sh [ENV]
@@ -47,4 +48,7 @@ pool_runs "$out" --at-steps 61440 --at-steps 122880 --at-steps 300000 "${ids[@]}
 py="$(dirname "$NERFRL")/python"
 "$py" experiments/mask_table.py --queue "${ids[@]}" > "$queue"
 run_lanes "$queue" "t1-eval-$env" eval > /dev/null
-"$py" experiments/mask_table.py --env "$env" --steps "${STEPS:-300000}" > "$out/mask-perturbation.md"
+tmp=$(mktemp)
+"$py" experiments/mask_table.py --env "$env" --steps "${STEPS:-300000}" \
+  --keep "$out/mask-perturbation.md" > "$tmp"
+mv "$tmp" "$out/mask-perturbation.md"

@@ -4,13 +4,17 @@ object and view) mask perturbation, from the `eval` artifacts of the store's enc
 one env and step budget; `--queue` prints the `nerfrl eval` arguments that measure given runs.
 
     python experiments/mask_table.py --queue PPO_ID ... > queue   # then: nerfrl eval LINE
-    python experiments/mask_table.py --env door --steps 61440 > .../mask-perturbation.md
+    python experiments/mask_table.py --env door --steps 61440 [--keep .../mask-perturbation.md]
+
+--keep: the rows of an earlier table whose method this store does not measure are kept (the
+studies run over several machines, whose stores are gone).
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+from pathlib import Path
 
 from nerfrl.models.records import EncoderInfo
 from nerfrl.rl.policy import PolicyInfo
@@ -48,6 +52,12 @@ def queue(store: Store, ids: list[str]) -> list[str]:
     return [f"--policy {a.id} --checkpoint best --mask-perturb {lv}" for a in runs for lv in LEVELS]
 
 
+def merge(new: dict[str, str], earlier: str) -> list[str]:
+    """The rows of the earlier table whose method is not in `new` (method -> row), then new's."""
+    kept = [row for row in earlier.splitlines()[2:] if row.split("|")[1].strip() not in new]
+    return kept + list(new.values())
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("ids", nargs="*", help="with --queue: ppo artifact ids")
@@ -55,6 +65,7 @@ def main() -> None:
     ap.add_argument("--env")
     ap.add_argument("--steps", type=int)
     ap.add_argument("--store", default=None)
+    ap.add_argument("--keep", type=Path, default=None, help="an earlier table to complete")
     args = ap.parse_args()
     store = Store(resolve_root(args.store))
     if args.queue:
@@ -70,8 +81,7 @@ def main() -> None:
         evals = evals_of(store, run.id)
         if evals:  # runs without an eval yet are left out, not shown as gaps
             rows.setdefault(name, []).append((int(info.config["seed"]), evals))
-    print("| method | seeds | " + " | ".join(f"{lv} perturbation" for lv in LEVELS) + " |")
-    print("| --- | --- |" + " --- |" * len(LEVELS))
+    new: dict[str, str] = {}
     for name, runs in rows.items():
         cells = []
         for level in LEVELS:
@@ -79,7 +89,11 @@ def main() -> None:
             cells.append("–" if not values else f"{sum(values) / len(values):.2f} ("
                          + ", ".join(f"{v:.2f}" for v in values) + ")")  # fmt: skip
         seeds = " ".join(str(seed) for seed, _ in runs)
-        print(f"| {name} | {seeds} | " + " | ".join(cells) + " |")
+        new[name] = f"| {name} | {seeds} | " + " | ".join(cells) + " |"
+    earlier = args.keep.read_text() if args.keep is not None and args.keep.exists() else ""
+    print("| method | seeds | " + " | ".join(f"{lv} perturbation" for lv in LEVELS) + " |")
+    print("| --- | --- |" + " --- |" * len(LEVELS))
+    print("\n".join(merge(new, earlier)))
 
 
 if __name__ == "__main__":

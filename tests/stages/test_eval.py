@@ -94,3 +94,14 @@ def test_mask_table_reads_each_encoder_run_of_one_env_and_budget(tmp_path: Path)
     lines = queue(store, ["a" * 64, "b" * 64])
     assert lines == [f"--policy {'a' * 64} --checkpoint best --mask-perturb {lv}"
                      for lv in ("none", "low", "high")]  # fmt: skip
+
+
+def test_mask_table_keeps_the_earlier_rows_of_methods_it_does_not_measure() -> None:
+    """The study runs over machines whose stores are gone: an earlier row stays unless this
+    store measures its method again, which replaces it."""
+    from experiments.mask_table import merge
+
+    earlier = "| method | seeds |\n| --- | --- |\n| A | 0 1 |\n| B | 0 |\n"
+    assert merge({"B": "| B | 0 1 |", "C": "| C | 2 |"}, earlier) == [
+        "| A | 0 1 |", "| B | 0 1 |", "| C | 2 |"]
+    assert merge({"C": "| C | 2 |"}, "") == ["| C | 2 |"]
