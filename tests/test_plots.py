@@ -2,14 +2,16 @@ from pathlib import Path
 
 import numpy as np
 
-from nerfrl.plots import PAPER_COLOURS, MethodCurve, colour, plot_methods, plot_run
+from nerfrl.plots import PAPER_COLOURS, MethodCurve, colours, plot_methods, plot_run
 
 
-def test_paper_colours_and_spares() -> None:
-    assert colour("NeRF-RL comp.+field") == (1.0, 43 / 255, 10 / 255)
+def test_paper_colours_and_a_distinct_colour_for_every_curve_of_a_crowded_figure() -> None:
+    """The door table's figure holds 15 curves, width variants beside the paper's methods."""
+    assert colours(["NeRF-RL comp.+field (standardised)"]) == [(1.0, 43 / 255, 10 / 255)]
     assert PAPER_COLOURS["Keypoints"] == (243, 167, 18)
-    assert colour("something new", 0) != colour("something new", 1)
     assert len(set(PAPER_COLOURS.values())) == len(PAPER_COLOURS)
+    methods = [*PAPER_COLOURS, *(f"NeRF-RL comp.+image, width {w}" for w in range(12))]
+    assert len(set(colours(methods))) == len(methods)
 
 
 def test_figures_are_written(tmp_path: Path) -> None:
