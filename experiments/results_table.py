@@ -42,17 +42,20 @@ def table(folder: Path, at_steps: list[int]) -> str:
     lines = [f"| method | seeds | report | probes (mlp R^2, other seed) | {steps} | AUC |",
              "| --- " * (5 + len(at_steps)) + "|"]  # fmt: skip
     with (folder / "summary.csv").open() as f:
-        for row in csv.DictReader(f):
-            name = row["method"].removesuffix(STANDARDISED)
-            cells = rep.get(name)
-            probes = cells[7].split(" / ")[0] if cells else "-"
-            iqm = " | ".join(
-                f"{float(row[f'iqm_{s}']):.2f} [{float(row[f'iqm_{s}_low']):.2f}, "
-                f"{float(row[f'iqm_{s}_high']):.2f}]" if row[f"iqm_{s}"] != "nan" else "-"
-                for s in at_steps
-            )
-            lines.append(f"| {name} | {len(row['seeds'].split())} | {report_cell(cells)} "
-                         f"| {probes} | {iqm} | {float(row['auc']):.2f} |")  # fmt: skip
+        rows = list(csv.DictReader(f))
+    several = len({row["env"] for row in rows}) > 1  # push beside push-single: name the env
+    for row in rows:
+        method = row["method"].removesuffix(STANDARDISED)
+        cells = rep.get(method)
+        probes = cells[7].split(" / ")[0] if cells else "-"
+        iqm = " | ".join(
+            f"{float(row[f'iqm_{s}']):.2f} [{float(row[f'iqm_{s}_low']):.2f}, "
+            f"{float(row[f'iqm_{s}_high']):.2f}]" if row[f"iqm_{s}"] != "nan" else "-"
+            for s in at_steps
+        )
+        name = f"{method} ({row['env']})" if several else method
+        lines.append(f"| {name} | {len(row['seeds'].split())} | {report_cell(cells)} "
+                     f"| {probes} | {iqm} | {float(row['auc']):.2f} |")  # fmt: skip
     return "\n".join(lines) + "\n"
 
 

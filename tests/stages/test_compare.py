@@ -15,6 +15,15 @@ CURVES = {  # method -> per-seed success at STEPS
 }
 
 
+def _fake_runs_one_single_shape(root: Path) -> dict[str, Path]:
+    """_fake_runs with the first keypoint run on push's single-shape variant."""
+    inputs = _fake_runs(root)
+    meta = json.loads((inputs["runs.3"] / "ppo.json").read_text())
+    meta["config"] |= {"single_shape": True}
+    (inputs["runs.3"] / "ppo.json").write_text(json.dumps(meta))
+    return inputs
+
+
 def _fake_runs(root: Path) -> dict[str, Path]:
     inputs, i = {}, 0
     for method, runs in CURVES.items():
@@ -87,10 +96,7 @@ def test_untrained_and_standardised_runs_are_their_own_methods_and_compared_at_e
 
 
 def test_single_shape_runs_get_their_own_figure(tmp_path: Path) -> None:
-    inputs = _fake_runs(tmp_path)
-    meta = json.loads((inputs["runs.3"] / "ppo.json").read_text())
-    meta["config"] |= {"single_shape": True}
-    (inputs["runs.3"] / "ppo.json").write_text(json.dumps(meta))
+    inputs = _fake_runs_one_single_shape(tmp_path)
     out = tmp_path / "out"
     out.mkdir()
     compare.run(compare.Config(resamples=50), inputs, out)
@@ -206,3 +212,15 @@ def test_results_table_joins_each_method_with_its_representation_row(tmp_path: P
               f"{float(row['iqm_100_high']):.2f}]"
         report = "| +4.2 dB | 0.70 |" if method.startswith("NeRF") else "| - | - |"
         assert line == f"| {method} | {len(runs)} {report} {iqm} | - | {float(row['auc']):.2f} |"
+
+
+def test_results_table_names_the_env_where_the_study_holds_two(tmp_path: Path) -> None:
+    """push's table holds random actions on push and on push-single: two rows, told apart."""
+    from experiments.results_table import table
+
+    inputs = _fake_runs_one_single_shape(tmp_path)
+    compare.run(compare.Config(resamples=300, at_steps=(100,)), inputs, tmp_path)
+    rows = table(tmp_path, [100]).splitlines()[2:]
+    names = [row.split(" | ")[0].removeprefix("| ") for row in rows]
+    assert sorted(names) == ["Keypoints (push)", "Keypoints (push-single)",
+                             "NeRF-RL comp.+image (push)"]
