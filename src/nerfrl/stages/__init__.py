@@ -100,7 +100,7 @@ class Stage:
             for field in self.preset_keys:  # "decoder=curl" blocks, after the env's
                 given = [v[field] for _, v in layers if v.get(field) is not None]
                 value = given[-1] if given else chosen.get(field, (self._default(field), ""))[0]
-                for entry, source in list(scopes):
+                for entry, source in scopes:
                     block = entry.get(f"{field}={value}")
                     if isinstance(block, Mapping):
                         where = f"{source}:{field}={value}"
