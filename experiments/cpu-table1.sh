@@ -8,7 +8,7 @@
 # Writes docs/results/ENV/table1/: representation.md (+ figures), this store's curves as
 # runs/DATE.csv, the figure and tables of every runs/*.csv (earlier machines' runs too), and
 # mask-perturbation.md (every encoder run of STEPS in the store, evaluated with perturbed masks;
-# the rows of methods this store does not hold kept).
+# the seeds this store does not hold kept).
 # CNN_WIDTH: the image encoder's convnet width; 32, that of the committed door rows.
 #   [ROWS="comp+image conv-c ..."] [SEEDS="0 1 2"] [STEPS=300000] [EVAL_EVERY=30000]
 #   [CNN_WIDTH=32] [LANES="0 1"] experiments/cpu-table1.sh [ENV]

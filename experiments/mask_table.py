@@ -6,8 +6,8 @@ one env and step budget; `--queue` prints the `nerfrl eval` arguments that measu
     python experiments/mask_table.py --queue PPO_ID ... > queue   # then: nerfrl eval LINE
     python experiments/mask_table.py --env door --steps 61440 [--keep .../mask-perturbation.md]
 
---keep: the rows of an earlier table whose method this store does not measure are kept (the
-studies run over several machines, whose stores are gone).
+--keep: the seeds of an earlier table that this store does not measure are kept, per method (the
+studies run over several machines, whose stores are gone); a seed measured again is replaced.
 """
 
 from __future__ import annotations
@@ -52,10 +52,61 @@ def queue(store: Store, ids: list[str]) -> list[str]:
     return [f"--policy {a.id} --checkpoint best --mask-perturb {lv}" for a in runs for lv in LEVELS]
 
 
-def merge(new: dict[str, str], earlier: str) -> list[str]:
-    """The rows of the earlier table whose method is not in `new` (method -> row), then new's."""
-    kept = [row for row in earlier.splitlines()[2:] if row.split("|")[1].strip() not in new]
-    return kept + list(new.values())
+Seeds = dict[int, dict[str, float]]  # seed -> level -> success rate
+
+
+def parse(table: str) -> dict[str, Seeds]:
+    """Method -> seed -> level -> success of a table this script wrote (its cells list each
+    seed's value in the order of the seeds column, – where a level was not measured)."""
+    rows: dict[str, Seeds] = {}
+    for line in table.splitlines()[2:]:
+        cells = [c.strip() for c in line.strip().strip("|").split("|")]
+        name, seeds = cells[0], [int(x) for x in cells[1].split()]
+        rows[name] = {seed: {} for seed in seeds}
+        for level, cell in zip(LEVELS, cells[2:], strict=True):
+            if cell == "–":
+                continue
+            values = cell[cell.index("(") + 1 : cell.index(")")].split(", ")
+            if len(values) != len(seeds):
+                raise ValueError(f"{name}: {len(values)} values at {level} for seeds {seeds}")
+            for seed, v in zip(seeds, values, strict=True):
+                if v != "–":
+                    rows[name][seed][level] = float(v)
+    return rows
+
+
+def merge(new: dict[str, Seeds], earlier: dict[str, Seeds]) -> dict[str, Seeds]:
+    """Earlier's methods and seeds, each seed that `new` measures replaced, then new methods."""
+    merged = {name: dict(seeds) for name, seeds in earlier.items()}
+    for name, seeds in new.items():
+        merged.setdefault(name, {}).update(seeds)
+    return merged
+
+
+def render(rows: dict[str, Seeds], earlier: str = "") -> list[str]:
+    """The table's lines: per level the mean over the seeds measured there, then each seed's;
+    a row of `earlier` whose seeds are all unchanged is kept as written (its mean came from
+    unrounded values)."""
+    kept = {}
+    for line in earlier.splitlines()[2:]:
+        name = line.split("|")[1].strip()
+        if parse("\n\n" + line).get(name) == rows.get(name):
+            kept[name] = line
+    lines = ["| method | seeds | " + " | ".join(f"{lv} perturbation" for lv in LEVELS) + " |",
+             "| --- | --- |" + " --- |" * len(LEVELS)]  # fmt: skip
+    for name, by_seed in rows.items():
+        if name in kept:
+            lines.append(kept[name])
+            continue
+        seeds = sorted(by_seed)
+        cells = []
+        for level in LEVELS:
+            values = [by_seed[s].get(level) for s in seeds]
+            got = [v for v in values if v is not None]
+            cells.append("–" if not got else f"{sum(got) / len(got):.2f} (" + ", ".join(
+                "–" if v is None else f"{v:.2f}" for v in values) + ")")  # fmt: skip
+        lines.append(f"| {name} | {' '.join(map(str, seeds))} | " + " | ".join(cells) + " |")
+    return lines
 
 
 def main() -> None:
@@ -73,27 +124,17 @@ def main() -> None:
         return
     if args.env is None or args.steps is None:
         ap.error("the table needs --env and --steps")
-    rows: dict[str, list[tuple[int, dict[str, dict]]]] = {}
+    new: dict[str, Seeds] = {}
     for run in encoder_runs(store, args.env, args.steps):
         encoder = run.manifest["inputs"]["encoder"]
         info = PolicyInfo.read(run.path)
         name = label(info, EncoderInfo.read(store.get(encoder).path))
         evals = evals_of(store, run.id)
         if evals:  # runs without an eval yet are left out, not shown as gaps
-            rows.setdefault(name, []).append((int(info.config["seed"]), evals))
-    new: dict[str, str] = {}
-    for name, runs in rows.items():
-        cells = []
-        for level in LEVELS:
-            values = [r[level]["success_rate"] for _, r in runs if level in r]
-            cells.append("–" if not values else f"{sum(values) / len(values):.2f} ("
-                         + ", ".join(f"{v:.2f}" for v in values) + ")")  # fmt: skip
-        seeds = " ".join(str(seed) for seed, _ in runs)
-        new[name] = f"| {name} | {seeds} | " + " | ".join(cells) + " |"
+            seed = int(info.config["seed"])
+            new.setdefault(name, {})[seed] = {lv: r["success_rate"] for lv, r in evals.items()}
     earlier = args.keep.read_text() if args.keep is not None and args.keep.exists() else ""
-    print("| method | seeds | " + " | ".join(f"{lv} perturbation" for lv in LEVELS) + " |")
-    print("| --- | --- |" + " --- |" * len(LEVELS))
-    print("\n".join(merge(new, earlier)))
+    print("\n".join(render(merge(new, parse(earlier)), earlier)))
 
 
 if __name__ == "__main__":

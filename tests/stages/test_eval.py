@@ -96,12 +96,25 @@ def test_mask_table_reads_each_encoder_run_of_one_env_and_budget(tmp_path: Path)
                      for lv in ("none", "low", "high")]  # fmt: skip
 
 
-def test_mask_table_keeps_the_earlier_rows_of_methods_it_does_not_measure() -> None:
-    """The study runs over machines whose stores are gone: an earlier row stays unless this
-    store measures its method again, which replaces it."""
-    from experiments.mask_table import merge
+def test_mask_table_keeps_the_earlier_seeds_it_does_not_measure() -> None:
+    """The study runs over machines whose stores are gone: an earlier seed stays unless this
+    store measures it again, which replaces it; a row whose seeds are all earlier is kept as
+    written, a merged row's means are over its seeds."""
+    from experiments.mask_table import merge, parse, render
 
-    earlier = "| method | seeds |\n| --- | --- |\n| A | 0 1 |\n| B | 0 |\n"
-    assert merge({"B": "| B | 0 1 |", "C": "| C | 2 |"}, earlier) == [
-        "| A | 0 1 |", "| B | 0 1 |", "| C | 2 |"]
-    assert merge({"C": "| C | 2 |"}, "") == ["| C | 2 |"]
+    earlier = "\n".join([
+        "| method | seeds | none perturbation | low perturbation | high perturbation |",
+        "| --- | --- | --- | --- | --- |",
+        "| A | 0 1 | 0.02 (0.00, 0.03) | 0.50 (0.40, 0.60) | – |",
+        "| B | 0 1 | 1.00 (1.00, 1.00) | 0.05 (0.00, 0.10) | 0.20 (–, 0.20) |"])  # fmt: skip
+    rows = parse(earlier)
+    assert rows["A"] == {0: {"none": 0.0, "low": 0.4}, 1: {"none": 0.03, "low": 0.6}}
+    assert rows["B"][0] == {"none": 1.0, "low": 0.0}
+    new = {"B": {1: {"none": 0.5, "low": 0.5, "high": 0.5}, 2: {"none": 0.9}},
+           "C": {2: {"none": 0.1, "low": 0.2, "high": 0.3}}}  # fmt: skip
+    lines = render(merge(new, rows), earlier)
+    assert lines[2] == earlier.splitlines()[2]  # A untouched: its 0.02 is not recomputed
+    assert lines[3] == ("| B | 0 1 2 | 0.80 (1.00, 0.50, 0.90) | 0.25 (0.00, 0.50, –) "
+                        "| 0.50 (–, 0.50, –) |")  # fmt: skip
+    assert lines[4] == "| C | 2 | 0.10 (0.10) | 0.20 (0.20) | 0.30 (0.30) |"
+    assert parse("\n".join(lines))["B"][2] == {"none": 0.9}  # what it writes, it reads back
