@@ -1,7 +1,8 @@
 """Pool the runs.csv files of several `compare` outputs (committed under docs/results/ by the
 studies, across machines whose stores are gone) into one set of figures and tables, as `compare`
 draws them. A run is (env, method, seed); where two files hold the same run, the later file's
-curve is kept and a line says so.
+curve is kept and a line says so. `--only REGEX` pools the runs whose method matches (one figure
+of a study's subset, e.g. the rows at one encoder width).
 
     python experiments/pool_runs.py --out docs/results/door/table1 --at-steps 61440 \\
         --at-steps 122880 docs/results/door/table1/runs/*.csv
@@ -10,17 +11,21 @@ curve is kept and a line says so.
 from __future__ import annotations
 
 import argparse
+import re
 import sys
 from pathlib import Path
 
 from nerfrl.stages import compare
 
 
-def pool(files: list[Path]) -> list[compare.Run]:
-    """Every run of the files, one per (env, method, seed), the later file's where they meet."""
+def pool(files: list[Path], only: str | None = None) -> list[compare.Run]:
+    """Every run of the files, one per (env, method, seed), the later file's where they meet;
+    with `only`, those whose method the regular expression matches (anywhere in the name)."""
     runs: dict[tuple[str, str, int], compare.Run] = {}
     for path in files:
         for r in compare.read_runs(path):
+            if only is not None and not re.search(only, r.method):
+                continue
             key = (r.env, r.method, r.seed)
             if key in runs:
                 print(f"pool_runs: {path} replaces {key}", file=sys.stderr)
@@ -33,9 +38,12 @@ def main() -> None:
     ap.add_argument("--out", type=Path, required=True)
     ap.add_argument("--at-steps", type=int, action="append", default=[],
                     help="a step of the IQM columns (repeat it, as for compare)")
+    ap.add_argument("--only", default=None, help="pool only methods matching this regex")
     ap.add_argument("files", type=Path, nargs="+")
     args = ap.parse_args()
-    runs = pool(args.files)
+    runs = pool(args.files, args.only)
+    if not runs:
+        sys.exit(f"pool_runs: no run's method matches --only {args.only!r}")
     args.out.mkdir(parents=True, exist_ok=True)
     compare.write_runs(args.out / "runs.csv", runs)
     print(compare.summarise(compare.Config(at_steps=tuple(args.at_steps)), runs, args.out))

@@ -158,6 +158,9 @@ def test_runs_csv_pools_runs_of_several_compares_into_the_same_tables(tmp_path: 
     runs = pool([a / "runs.csv", b / "runs.csv", a / "runs.csv"])  # a twice: one copy kept
     assert sorted((r.method, r.seed) for r in runs) == sorted(
         (m, s) for m, seeds in CURVES.items() for s in range(len(seeds)))
+    only = pool([a / "runs.csv", b / "runs.csv"], only=r"\+image")  # a subset's figure
+    nerf = [("NeRF-RL comp.+image", s) for s in range(3)]
+    assert sorted((r.method, r.seed) for r in only) == nerf
     pooled = tmp_path / "pooled"
     pooled.mkdir()
     compare.summarise(cfg, runs, pooled)
