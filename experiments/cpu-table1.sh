@@ -9,9 +9,9 @@
 # runs/DATE.csv, the figure and tables of every runs/*.csv (earlier machines' runs too), and
 # mask-perturbation.md (every encoder run of STEPS in the store, evaluated with perturbed masks;
 # the seeds this store does not hold kept).
-# CNN_WIDTH: the image encoder's convnet width; 32, that of the committed door rows.
+# CNN_WIDTH: the image encoder's convnet width (the `cpu` preset's 8; the door table also holds 32).
 #   [ROWS="comp+image conv-c ..."] [SEEDS="0 1 2"] [STEPS=300000] [EVAL_EVERY=30000]
-#   [CNN_WIDTH=32] [LANES="0 1"] experiments/cpu-table1.sh [ENV]
+#   [CNN_WIDTH=8] [LANES="0 1"] experiments/cpu-table1.sh [ENV]
 set -euo pipefail
 NERFRL=${NERFRL:-.venv/bin/nerfrl}
 # shellcheck source=experiments/study.sh
@@ -19,9 +19,9 @@ NERFRL=${NERFRL:-.venv/bin/nerfrl}
 env=${1:-door}
 out="docs/results/$env/table1"
 study_inputs "$env"
-rows=${ROWS:-comp+image conv-c conv-g global+image}
+rows=${ROWS:-comp+image comp+field global+image conv-c conv-g curl multi-curl}
 queue=$(mktemp)
-width="--cnn-width ${CNN_WIDTH:-32}"
+width="--cnn-width ${CNN_WIDTH:-8}"
 # Multi-CURL's pairs are the perturbed views (CURL's budget of equal core-minutes is the preset's)
 for r in $rows; do
   a=$(pretrain_args "$r") d=$data
