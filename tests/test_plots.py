@@ -12,6 +12,20 @@ def test_paper_colours_and_a_distinct_colour_for_every_curve_of_a_crowded_figure
     assert len(set(PAPER_COLOURS.values())) == len(PAPER_COLOURS)
     methods = [*PAPER_COLOURS, *(f"NeRF-RL comp.+image, width {w}" for w in range(12))]
     assert len(set(colours(methods))) == len(methods)
+    assert colours(methods)[0] == colours(["NeRF-RL comp.+field"])[0]  # the paper's row keeps it
+
+
+def test_a_variant_takes_its_paper_colour_where_the_figure_lacks_the_method() -> None:
+    """The width-8 figure has no plain comp.+image row: its width-8 row takes that colour, not
+    the untrained one, and a figure that has the plain row keeps it there."""
+    nerf = tuple(c / 255 for c in PAPER_COLOURS["NeRF-RL comp.+image"])
+    w8 = ["NeRF-RL comp.+image, untrained, width 8 (standardised)",
+          "NeRF-RL comp.+image, width 8 (standardised)", "Conv. Autoencoder, c, width 8"]
+    got = colours(w8)
+    assert got[1] == nerf and got[0] != nerf
+    assert got[2] == tuple(c / 255 for c in PAPER_COLOURS["Conv. Autoencoder, c"])
+    assert nerf not in colours(["NeRF-RL comp.+image", *w8[:2]])[1:]
+    assert len(set(colours(["NeRF-RL comp.+image", *w8]))) == 4
 
 
 def test_figures_are_written(tmp_path: Path) -> None:

@@ -20,9 +20,16 @@ _SPARE = [(227, 119, 194), (140, 86, 75), (188, 189, 34), (23, 190, 207), (31, 1
 
 def colours(methods: Sequence[str]) -> list[tuple[float, float, float]]:
     """Matplotlib colour of each method of one figure: a method of the paper keeps its legend's
-    colour (a standardised run too), every other label takes the next spare colour that no
-    curve of the figure has, so no two curves share one while the spares last."""
-    paper = [PAPER_COLOURS.get(m.removesuffix(" (standardised)")) for m in methods]
+    colour (a standardised run too); where the figure lacks a paper method, its variant with the
+    shortest name (", width 8" before ", untrained, width 8") takes that colour; every other
+    label takes the next spare colour that no curve of the figure has, so no two curves share
+    one while the spares last."""
+    names = [m.removesuffix(" (standardised)") for m in methods]
+    paper = [PAPER_COLOURS.get(n) for n in names]
+    for base, rgb in PAPER_COLOURS.items():
+        variants = [i for i, n in enumerate(names) if n.startswith(base + ", ")]
+        if rgb not in paper and variants:
+            paper[min(variants, key=lambda i: len(names[i]))] = rgb
     spare = iter([c for c in _SPARE if c not in paper])
     rgbs = [rgb if rgb is not None else next(spare, _SPARE[i % len(_SPARE)])
             for i, rgb in enumerate(paper)]
