@@ -55,13 +55,18 @@ def queue(store: Store, ids: list[str]) -> list[str]:
 Seeds = dict[int, dict[str, float]]  # seed -> level -> success rate
 
 
+def written(table: str) -> dict[str, str]:
+    """Method -> its row's line, of a table this script wrote."""
+    return {line.split("|")[1].strip(): line for line in table.splitlines()[2:]}
+
+
 def parse(table: str) -> dict[str, Seeds]:
     """Method -> seed -> level -> success of a table this script wrote (its cells list each
     seed's value in the order of the seeds column, – where a level was not measured)."""
     rows: dict[str, Seeds] = {}
-    for line in table.splitlines()[2:]:
+    for name, line in written(table).items():
         cells = [c.strip() for c in line.strip().strip("|").split("|")]
-        name, seeds = cells[0], [int(x) for x in cells[1].split()]
+        seeds = [int(x) for x in cells[1].split()]
         rows[name] = {seed: {} for seed in seeds}
         for level, cell in zip(LEVELS, cells[2:], strict=True):
             if cell == "–":
@@ -87,11 +92,8 @@ def render(rows: dict[str, Seeds], earlier: str = "") -> list[str]:
     """The table's lines: per level the mean over the seeds measured there, then each seed's;
     a row of `earlier` whose seeds are all unchanged is kept as written (its mean came from
     unrounded values)."""
-    kept = {}
-    for line in earlier.splitlines()[2:]:
-        name = line.split("|")[1].strip()
-        if parse("\n\n" + line).get(name) == rows.get(name):
-            kept[name] = line
+    before = parse(earlier)
+    kept = {name: line for name, line in written(earlier).items() if before[name] == rows.get(name)}
     lines = ["| method | seeds | " + " | ".join(f"{lv} perturbation" for lv in LEVELS) + " |",
              "| --- | --- |" + " --- |" * len(LEVELS)]  # fmt: skip
     for name, by_seed in rows.items():

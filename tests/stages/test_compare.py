@@ -159,8 +159,8 @@ def test_runs_csv_pools_runs_of_several_compares_into_the_same_tables(tmp_path: 
     assert sorted((r.method, r.seed) for r in runs) == sorted(
         (m, s) for m, seeds in CURVES.items() for s in range(len(seeds)))
     only = pool([a / "runs.csv", b / "runs.csv"], only=r"\+image")  # a subset's figure
-    nerf = [("NeRF-RL comp.+image", s) for s in range(3)]
-    assert sorted((r.method, r.seed) for r in only) == nerf
+    image_runs = [("NeRF-RL comp.+image", s) for s in range(3)]
+    assert sorted((r.method, r.seed) for r in only) == image_runs
     pooled = tmp_path / "pooled"
     pooled.mkdir()
     compare.summarise(cfg, runs, pooled)
