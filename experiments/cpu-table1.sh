@@ -6,7 +6,8 @@
 # keypoints and random actions, SEEDS seeds each to STEPS. Pretrainings and PPO runs go through
 # lanes pinned to one core each; everything in the store is reused, so rerunning resumes.
 # Writes docs/results/ENV/table1/: representation.md (+ figures), this store's curves as
-# runs/DATE.csv, the figure and tables of every runs/*.csv (earlier machines' runs too), and
+# runs/DATE.csv, the figure and tables of every runs/*.csv (earlier machines' runs too), the
+# figure of this call's rows alone (widthW/: the paper's figure at this width), and
 # mask-perturbation.md (every encoder run of STEPS in the store, evaluated with perturbed masks;
 # the seeds this store does not hold kept).
 # CNN_WIDTH: the image encoder's convnet width (the `cpu` preset's 8; the door table also holds 32).
@@ -43,9 +44,13 @@ for s in ${SEEDS:-0 1 2}; do
 done > "$queue"
 echo "--state random --env $env ${steps[*]}" >> "$queue"
 mapfile -t ids < <(run_lanes "$queue" "t1-rl-$env")
-pool_runs "$out" --at-steps 61440 --at-steps 122880 --at-steps 300000 "${ids[@]}"
-# the mask-perturbation appendix: each encoder run's best checkpoint without, with low and high
+at=(--at-steps 61440 --at-steps 122880 --at-steps 300000)
+pool_runs "$out" "${at[@]}" "${ids[@]}"
 py="$(dirname "$NERFRL")/python"
+# the paper's figure at this width: this call's rows, their seeds from every runs/*.csv
+"$py" experiments/pool_runs.py --out "$out/width${CNN_WIDTH:-8}" "${at[@]}" \
+  --methods-of "$this_runs" "$out"/runs/*.csv
+# the mask-perturbation appendix: each encoder run's best checkpoint without, with low and high
 "$py" experiments/mask_table.py --queue "${ids[@]}" > "$queue"
 run_lanes "$queue" "t1-eval-$env" eval > /dev/null
 tmp=$(mktemp)

@@ -50,13 +50,14 @@ representation_rows() {
 # pool_runs OUT [--at-steps S]... PPO_ID...: compare the runs into OUT, keep their curves as
 # OUT/runs/DATE.csv, then draw OUT's figures and tables from every OUT/runs/*.csv (the runs of
 # earlier machines, whose stores are gone, too) and OUT/table.md (one row per method, its
-# representation report beside its success)
+# representation beside its success); sets this_runs to the file of this call's curves
 pool_runs() {
   local out=$1 at=() ; shift
   while [ "${1:-}" = --at-steps ]; do at+=("$1" "$2"); shift 2; done
   $NERFRL compare "$@" --preset cpu "${at[@]}" --out "$out"
   mkdir -p "$out/runs"
-  cp "$out/runs.csv" "$out/runs/$(date +%F-%H%M).csv"
+  this_runs="$out/runs/$(date +%F-%H%M).csv"
+  cp "$out/runs.csv" "$this_runs"
   "$(dirname "$NERFRL")/python" experiments/pool_runs.py --out "$out" "${at[@]}" "$out"/runs/*.csv
   "$(dirname "$NERFRL")/python" experiments/results_table.py "$out" "${at[@]}" > "$out/table.md"
 }

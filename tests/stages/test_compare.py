@@ -161,6 +161,10 @@ def test_runs_csv_pools_runs_of_several_compares_into_the_same_tables(tmp_path: 
     only = pool([a / "runs.csv", b / "runs.csv"], only=r"\+image")  # a subset's figure
     image_runs = [("NeRF-RL comp.+image", s) for s in range(3)]
     assert sorted((r.method, r.seed) for r in only) == image_runs
+    # the methods of one call (its runs.csv holds keypoint seed 0), their seeds from every file
+    of_call = {r.method for r in compare.read_runs(a / "runs.csv") if r.method == "Keypoints"}
+    rows = pool([a / "runs.csv", b / "runs.csv"], methods=of_call)
+    assert sorted((r.method, r.seed) for r in rows) == [("Keypoints", 0), ("Keypoints", 1)]
     pooled = tmp_path / "pooled"
     pooled.mkdir()
     compare.summarise(cfg, runs, pooled)
