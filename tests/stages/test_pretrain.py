@@ -104,16 +104,20 @@ def test_door_parts_presets_are_doors_but_for_the_cpu_batch() -> None:
     assert parts.field == "triplane" and parts.pose
 
 
-def test_the_cpu_preset_gives_curl_the_nerfs_core_minutes_on_door() -> None:
-    """A CURL step costs a tenth of a NeRF step, so its door block has ten times the steps; the
-    block follows the decoder whether a flag or a file sets it, and a flag still overrides it."""
+def test_the_cpu_preset_gives_curl_the_nerfs_core_minutes() -> None:
+    """A CURL step costs a tenth of a NeRF step, so its door and mug blocks have several times
+    the NeRF's steps (push has none: its env block stands); the block follows the decoder
+    whether a flag or a file sets it, and a flag still overrides it."""
     from nerfrl.stages import load
 
     stage = load("pretrain")
     nerf = stage.make_config("cpu", env="door")
     curl = stage.make_config("cpu", env="door", decoder="curl")
     assert (nerf.steps, curl.steps, curl.epochs) == (3000, 30000, 50)
-    assert stage.make_config("cpu", env="mug", decoder="curl").steps == 4500
+    mug = stage.make_config("cpu", env="mug", decoder="curl")
+    assert (mug.steps, mug.epochs) == (42000, 140)
+    assert stage.make_config("cpu", env="mug").steps == 4500
+    assert stage.make_config("cpu", env="push", decoder="curl").steps == 2800
     assert stage.make_config("cpu", env="door", decoder="curl", steps=100).steps == 100
     resolved = stage.resolve("cpu", "door", [("file", {"decoder": "curl"}), ("flag", {})])
     assert resolved.sources["steps"] == "preset cpu:door:decoder=curl"

@@ -128,9 +128,11 @@ PRESETS: dict[str, dict[str, object]] = {
             "door-parts": {**_CPU_DOOR, "batch": 8},
             # push: 45 minutes at ~1.0 steps/s
             "push": {"epochs": 4, "checkpoints": (1, 2, 4), "steps": 2800},
-            # mug: the door's posed tri-plane field and lr decay; 45 minutes at ~1.7 steps/s
+            # mug: the door's posed tri-plane field and lr decay; 45 minutes at ~1.7 steps/s;
+            # CURL: the width-8 NeRF's 17.6 minutes at CURL's door rate (30,000 in 12.3)
             "mug": {"field": "triplane", "width": 64, "lr_final": 0.1, "epochs": 16,
-                    "checkpoints": (4, 8, 16), "pose": True, "steps": 4500}},
+                    "checkpoints": (4, 8, 16), "pose": True, "steps": 4500,
+                    "decoder=curl": {"epochs": 140, "steps": 42000, "report_every": 4200}}},
     # the defaults are the paper's; this adds what only the authors' code says: its mask dilation
     # (29 px at 180 px) at the resolution the paper collect renders
     "paper": {"pool": "flatten", "enc_res": 0, "hidden": 128, "width": 300, "depth": 3,
