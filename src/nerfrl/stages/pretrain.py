@@ -129,7 +129,7 @@ PRESETS: dict[str, dict[str, object]] = {
             # push: 45 minutes at ~1.0 steps/s
             "push": {"epochs": 4, "checkpoints": (1, 2, 4), "steps": 2800},
             # mug: the door's posed tri-plane field and lr decay; 45 minutes at ~1.7 steps/s;
-            # CURL: the width-8 NeRF's 17.6 minutes at CURL's door rate (30,000 in 12.3)
+            # CURL: the width-8 NeRF's 17.6 minutes (42,000 steps: 16.6 minutes on one core)
             "mug": {"field": "triplane", "width": 64, "lr_final": 0.1, "epochs": 16,
                     "checkpoints": (4, 8, 16), "pose": True, "steps": 4500,
                     "decoder=curl": {"epochs": 140, "steps": 42000, "report_every": 4200}}},
