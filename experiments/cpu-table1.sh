@@ -5,20 +5,20 @@
 # on another seed's data; then PPO (`--preset cpu`, standardised latents) on each, expert
 # keypoints and random actions, SEEDS seeds each to STEPS. Pretrainings and PPO runs go through
 # lanes pinned to one core each; everything in the store is reused, so rerunning resumes.
-# Writes docs/results/ENV/table1/: representation.md (+ figures), this store's curves as
-# runs/DATE.csv, the figure and tables of every runs/*.csv (earlier machines' runs too), the
-# figure of this call's rows alone (widthW/: the paper's figure at this width), and
-# mask-perturbation.md (every encoder run of STEPS in the store, evaluated with perturbed masks;
-# the seeds this store does not hold kept).
+# Writes OUT (default docs/results/ENV/table1/; door's 300k study is table1/300k/):
+# representation.md (+ figures), this store's curves as runs/DATE.csv, the figure and tables of
+# every runs/*.csv (earlier machines' runs too), the figure of this call's rows alone (widthW/:
+# the paper's figure at this width), and mask-perturbation.md (every encoder run of STEPS in the
+# store, evaluated with perturbed masks; the seeds this store does not hold kept).
 # CNN_WIDTH: the image encoder's convnet width (the `cpu` preset's 8; the door table also holds 32).
 #   [ROWS="comp+image conv-c ..."] [SEEDS="0 1 2"] [STEPS=300000] [EVAL_EVERY=30000]
-#   [CNN_WIDTH=8] [LANES="0 1"] experiments/cpu-table1.sh [ENV]
+#   [CNN_WIDTH=8] [LANES="0 1"] [OUT=docs/results/ENV/table1] experiments/cpu-table1.sh [ENV]
 set -euo pipefail
 NERFRL=${NERFRL:-.venv/bin/nerfrl}
 # shellcheck source=experiments/study.sh
 . "$(dirname "$0")/study.sh"
 env=${1:-door}
-out="docs/results/$env/table1"
+out=${OUT:-docs/results/$env/table1}
 study_inputs "$env"
 rows=${ROWS:-comp+image comp+field global+image conv-c conv-g curl multi-curl}
 queue=$(mktemp)
