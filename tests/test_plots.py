@@ -2,7 +2,7 @@ from pathlib import Path
 
 import numpy as np
 
-from nerfrl.plots import PAPER_COLOURS, MethodCurve, colours, plot_methods, plot_run
+from nerfrl.plots import PAPER_COLOURS, MethodCurve, colours, linestyle, plot_methods, plot_run
 
 
 def test_paper_colours_and_a_distinct_colour_for_every_curve_of_a_crowded_figure() -> None:
@@ -26,6 +26,14 @@ def test_a_variant_takes_its_paper_colour_where_the_figure_lacks_the_method() ->
     assert got[2] == tuple(c / 255 for c in PAPER_COLOURS["Conv. Autoencoder, c"])
     assert nerf not in colours(["NeRF-RL comp.+image", *w8[:2]])[1:]
     assert len(set(colours(["NeRF-RL comp.+image", *w8]))) == 4
+
+
+def test_line_styles_part_the_nerf_rows_from_baselines_of_the_same_colour() -> None:
+    """comp.+image and Multi-CURL share the paper's green: solid against dashed."""
+    assert linestyle("NeRF-RL comp.+image, width 8 (standardised)") == "-"
+    assert linestyle("Multi-CURL (standardised)") == "--"
+    assert linestyle("Conv. Autoencoder, c, width 8") == "--"
+    assert [linestyle(m) for m in ("Keypoints", "Random", "Pose")] == [":", ":", ":"]
 
 
 def test_figures_are_written(tmp_path: Path) -> None:

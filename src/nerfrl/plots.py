@@ -8,7 +8,7 @@ from pathlib import Path
 
 import numpy as np
 
-from nerfrl.names import METHODS
+from nerfrl.names import METHODS, STATES, state_label
 
 PAPER_COLOURS: dict[str, tuple[int, int, int]] = {m.label: m.colour for m in METHODS.values()}
 """Method label -> RGB of the paper's legends (nerfrl.names.METHODS)."""
@@ -34,6 +34,18 @@ def colours(methods: Sequence[str]) -> list[tuple[float, float, float]]:
     rgbs = [rgb if rgb is not None else next(spare, _SPARE[i % len(_SPARE)])
             for i, rgb in enumerate(paper)]
     return [(r / 255, g / 255, b / 255) for r, g, b in rgbs]
+
+
+_STATE_LABELS = tuple(state_label(s) for s in STATES)
+
+
+def linestyle(method: str) -> str:
+    """Matplotlib line style of a method: NeRF-RL rows solid, the other learned encoders dashed,
+    state baselines (keypoints, pose, random) dotted, so that curves of one colour family (the
+    paper's greens: comp.+image, Multi-CURL) stay apart."""
+    if method.startswith("NeRF-RL"):
+        return "-"
+    return ":" if method.removesuffix(" (standardised)") in _STATE_LABELS else "--"
 
 
 @dataclass(frozen=True)
@@ -79,7 +91,8 @@ def plot_methods(curves: Sequence[MethodCurve], stem: Path, title: str,
     crowded = len(curves) > 6  # the legend goes beside the axes, not over the curves
     fig, ax = plt.subplots(figsize=(10 if crowded else 6, 4), constrained_layout=True)
     for c, col in zip(curves, colours([c.method for c in curves]), strict=True):
-        ax.plot(c.steps, c.mean, color=col, label=f"{c.method} (n={c.runs})", lw=1.8)
+        ax.plot(c.steps, c.mean, color=col, ls=linestyle(c.method), lw=1.8,
+                label=f"{c.method} (n={c.runs})")
         ax.fill_between(c.steps, c.low, c.high, color=col, alpha=0.25, lw=0)
     ax.set(xlabel="environment steps", ylabel="success rate", ylim=(-0.02, 1.02), title=title)
     ax.legend(fontsize=8, title=f"mean, {round(confidence * 100)}% CI", title_fontsize=8,
