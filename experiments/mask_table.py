@@ -19,17 +19,22 @@ from pathlib import Path
 from nerfrl.models.records import EncoderInfo
 from nerfrl.rl.policy import PolicyInfo
 from nerfrl.stages.compare import label
+from nerfrl.stages.eval import Config as EvalConfig
 from nerfrl.store import Artifact, Store, resolve_root
 
 LEVELS = ("none", "low", "high")
+EPISODES = EvalConfig().episodes  # what --queue's evals run (the paper's 30)
 
 
-def evals_of(store: Store, ppo_id: str) -> dict[str, dict]:
-    """eval.json of the newest eval of the run at each perturbation level (best checkpoint)."""
+def evals_of(store: Store, ppo_id: str, episodes: int = EPISODES) -> dict[str, dict]:
+    """eval.json of the newest eval of the run at each perturbation level (best checkpoint) over
+    `episodes` test rollouts, so that a longer recheck of one row does not enter the table."""
     found: dict[str, tuple[str, dict]] = {}
     for m in store.root.glob("eval/*/manifest.json"):
         man = json.loads(m.read_text())
-        if man["inputs"].get("policy") != ppo_id or man["params"].get("checkpoint") != "best":
+        p = man["params"]
+        if (man["inputs"].get("policy") != ppo_id or p.get("checkpoint") != "best"
+                or p.get("episodes") != episodes):
             continue
         level = man["params"]["mask_perturb"]
         if level not in found or man["created"] > found[level][0]:
@@ -119,6 +124,7 @@ def main() -> None:
     ap.add_argument("--steps", type=int)
     ap.add_argument("--store", default=None)
     ap.add_argument("--keep", type=Path, default=None, help="an earlier table to complete")
+    ap.add_argument("--episodes", type=int, default=EPISODES, help="the evals' test rollouts")
     args = ap.parse_args()
     store = Store(resolve_root(args.store))
     if args.queue:
@@ -131,7 +137,7 @@ def main() -> None:
         encoder = run.manifest["inputs"]["encoder"]
         info = PolicyInfo.read(run.path)
         name = label(info, EncoderInfo.read(store.get(encoder).path))
-        evals = evals_of(store, run.id)
+        evals = evals_of(store, run.id, args.episodes)
         if evals:  # runs without an eval yet are left out, not shown as gaps
             seed = int(info.config["seed"])
             new.setdefault(name, {})[seed] = {lv: r["success_rate"] for lv, r in evals.items()}

@@ -67,7 +67,7 @@ def test_state_policy_cannot_take_mask_perturbation(tmp_path: Path) -> None:
 
 def test_mask_table_reads_each_encoder_run_of_one_env_and_budget(tmp_path: Path) -> None:
     """The study's table scans the store: encoder runs of the env and step budget only, each
-    with its newest best-checkpoint eval per level; --queue skips state policies."""
+    with its newest best-checkpoint eval of 30 episodes per level; --queue skips state policies."""
     from experiments.mask_table import encoder_runs, evals_of, queue
 
     from nerfrl.store import Store
@@ -81,16 +81,18 @@ def test_mask_table_reads_each_encoder_run_of_one_env_and_budget(tmp_path: Path)
     put("ppo", "b" * 64, "2", env="door", params={"steps": 100}, inputs={})  # keypoints
     put("ppo", "c" * 64, "3", env="mug", params={"steps": 100}, inputs={"encoder": "e"})
     put("ppo", "d" * 64, "4", env="door", params={"steps": 50}, inputs={"encoder": "e"})
-    for i, (level, created, rate) in enumerate([("low", "5", 0.1), ("low", "7", 0.4),
-                                                ("none", "6", 0.9)]):  # fmt: skip
+    for i, (level, created, rate, n) in enumerate([("low", "5", 0.1, 30), ("low", "7", 0.4, 30),
+                                                   ("none", "6", 0.9, 30),
+                                                   ("none", "8", 0.5, 100)]):  # fmt: skip
         put("eval", f"{i}" * 64, created, inputs={"policy": "a" * 64},
-            params={"checkpoint": "best", "mask_perturb": level})  # fmt: skip
+            params={"checkpoint": "best", "mask_perturb": level, "episodes": n})  # fmt: skip
         (tmp_path / "eval" / (f"{i}" * 64) / "eval.json").write_text(
             json.dumps({"success_rate": rate}))
     store = Store(tmp_path)
     assert [a.id for a in encoder_runs(store, "door", 100)] == ["a" * 64]
     evals = evals_of(store, "a" * 64)
     assert {k: v["success_rate"] for k, v in evals.items()} == {"low": 0.4, "none": 0.9}
+    assert evals_of(store, "a" * 64, episodes=100)["none"]["success_rate"] == 0.5  # a recheck
     lines = queue(store, ["a" * 64, "b" * 64])
     assert lines == [f"--policy {'a' * 64} --checkpoint best --mask-perturb {lv}"
                      for lv in ("none", "low", "high")]  # fmt: skip
