@@ -36,7 +36,7 @@ def evals_of(store: Store, ppo_id: str, episodes: int = EPISODES) -> dict[str, d
         if (man["inputs"].get("policy") != ppo_id or p.get("checkpoint") != "best"
                 or p.get("episodes") != episodes):
             continue
-        level = man["params"]["mask_perturb"]
+        level = p["mask_perturb"]
         if level not in found or man["created"] > found[level][0]:
             found[level] = (man["created"], json.loads((m.parent / "eval.json").read_text()))
     return {level: result for level, (_, result) in found.items()}

@@ -8,7 +8,7 @@ from pathlib import Path
 
 import numpy as np
 
-from nerfrl.names import METHODS, STATES, state_label
+from nerfrl.names import METHODS
 
 PAPER_COLOURS: dict[str, tuple[int, int, int]] = {m.label: m.colour for m in METHODS.values()}
 """Method label -> RGB of the paper's legends (nerfrl.names.METHODS)."""
@@ -36,7 +36,7 @@ def colours(methods: Sequence[str]) -> list[tuple[float, float, float]]:
     return [(r / 255, g / 255, b / 255) for r, g, b in rgbs]
 
 
-_STATE_LABELS = tuple(state_label(s) for s in STATES)
+_STATE_LABELS = frozenset(m.label for m in METHODS.values() if m.state)
 
 
 def linestyle(method: str) -> str:
