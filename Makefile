@@ -35,7 +35,8 @@ bench: $(STAMP)
 	$(BIN)/python benchmarks/run.py $(ONLY)
 
 lint: $(STAMP)
-	$(BIN)/ruff check src tests benchmarks
+	$(BIN)/ruff check src tests benchmarks experiments
+	$(BIN)/ruff format --check src tests benchmarks experiments
 
 clean-venv:
 	rm -rf $(VENV)

@@ -148,23 +148,36 @@ def collect_rate(name: str, n: int, workers: int) -> float:
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--episodes", type=int, default=30)
-    parser.add_argument("--collect", type=int, default=2048,
-                        help="samples per collect run (a dataset, not the workers' start-up)")
+    parser.add_argument(
+        "--collect",
+        type=int,
+        default=2048,
+        help="samples per collect run (a dataset, not the workers' start-up)",
+    )
     args = parser.parse_args()
 
     base = naive_ms(fast_visuals=True)
     base_default = naive_ms(fast_visuals=False)
-    print(f"naive mujoco.Renderer, {VIEWS} views {RES}x{RES} RGB+seg, minimal scene: "
-          f"{base:.2f} ms (no shadows/MSAA), {base_default:.2f} ms (MuJoCo default visuals)")
-    print(f"floor: env step <= {FLOOR} x {base:.2f} = {FLOOR * base:.2f} ms "
-          "(every env; a mug step includes its virtual drop)\n")
-    header = (f"{'env':6} {'step ms':>8} {'obs/s':>7} {'x naive':>8} {'default vis ms':>15} "
-              f"{'x default':>9} {'oracle':>7} {'random':>7} {'oracle len':>10} "
-              f"{'collect/s w1':>12} {'w2':>6} {'w2/w1':>6}  floor")
+    print(
+        f"naive mujoco.Renderer, {VIEWS} views {RES}x{RES} RGB+seg, minimal scene: "
+        f"{base:.2f} ms (no shadows/MSAA), {base_default:.2f} ms (MuJoCo default visuals)"
+    )
+    print(
+        f"floor: env step <= {FLOOR} x {base:.2f} = {FLOOR * base:.2f} ms "
+        "(every env; a mug step includes its virtual drop)\n"
+    )
+    header = (
+        f"{'env':6} {'step ms':>8} {'obs/s':>7} {'x naive':>8} {'default vis ms':>15} "
+        f"{'x default':>9} {'oracle':>7} {'random':>7} {'oracle len':>10} "
+        f"{'collect/s w1':>12} {'w2':>6} {'w2/w1':>6}  floor"
+    )
     print(header)
     ok = True
-    results: dict[str, object] = {"naive_render_ms": base, "naive_default_visuals_ms": base_default,
-                                  "floor_ms": FLOOR * base}
+    results: dict[str, object] = {
+        "naive_render_ms": base,
+        "naive_default_visuals_ms": base_default,
+        "floor_ms": FLOOR * base,
+    }
     for name in ENVS:
         ms = step_ms(name)
         ms_default = step_ms(name, default_visuals=True)
@@ -174,20 +187,34 @@ def main() -> int:
         passed = ms <= FLOOR * base and c2 >= COLLECT_FLOOR * c1
         ok &= passed
         verdict = "pass" if passed else "FAIL"
-        print(f"{name:6} {ms:8.2f} {1e3 / ms:7.0f} {ms / base:8.2f} {ms_default:15.2f} "
-              f"{ms_default / ms:9.2f} {oracle:7.2f} {random:7.2f} {length:10.1f} "
-              f"{c1:12.0f} {c2:6.0f} {c2 / c1:6.2f}  {verdict}", flush=True)
-        results[name] = {"step_ms": ms, "obs_per_s": 1e3 / ms, "x_naive": ms / base,
-                         "default_visuals_step_ms": ms_default, "oracle_success": oracle,
-                         "random_success": random, "oracle_episode_len": length,
-                         "collect_obs_per_s_1_worker": c1, "collect_obs_per_s_2_workers": c2,
-                         "collect_speedup_2_workers": c2 / c1,
-                         "floor_passed": passed}
+        print(
+            f"{name:6} {ms:8.2f} {1e3 / ms:7.0f} {ms / base:8.2f} {ms_default:15.2f} "
+            f"{ms_default / ms:9.2f} {oracle:7.2f} {random:7.2f} {length:10.1f} "
+            f"{c1:12.0f} {c2:6.0f} {c2 / c1:6.2f}  {verdict}",
+            flush=True,
+        )
+        results[name] = {
+            "step_ms": ms,
+            "obs_per_s": 1e3 / ms,
+            "x_naive": ms / base,
+            "default_visuals_step_ms": ms_default,
+            "oracle_success": oracle,
+            "random_success": random,
+            "oracle_episode_len": length,
+            "collect_obs_per_s_1_worker": c1,
+            "collect_obs_per_s_2_workers": c2,
+            "collect_speedup_2_workers": c2 / c1,
+            "floor_passed": passed,
+        }
     costs = drop_costs()
-    print("\nmug virtual drop cost per call: "
-          + ", ".join(f"{k} {v:.2f} ms" for k, v in costs.items()))
-    print(f"success rates over {args.episodes} episodes each; 'x default' = step time with "
-          "MuJoCo's default visuals / step time with ours")
+    print(
+        "\nmug virtual drop cost per call: "
+        + ", ".join(f"{k} {v:.2f} ms" for k, v in costs.items())
+    )
+    print(
+        f"success rates over {args.episodes} episodes each; 'x default' = step time with "
+        "MuJoCo's default visuals / step time with ours"
+    )
     report("envs", {**results, "mug_drop_ms": costs, "episodes": args.episodes, "ok": ok})
     return 0 if ok else 1
 

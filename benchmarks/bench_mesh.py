@@ -46,8 +46,9 @@ def measure(device: torch.device, res: int, repeats: int) -> dict[str, float]:
     """Seconds of one extraction and of one decoder forward over the res^3 grid."""
     torch.manual_seed(0)
     cfg = stages.load("pretrain").make_config("cpu", env="door")  # width 128, depth 4, ...
-    decoder = NerfDecoder(LATENT, (64, 64), [list(v) for v in DoorEnv.workspace],
-                          cfg).to(device).eval()  # fmt: skip
+    decoder = (
+        NerfDecoder(LATENT, (64, 64), [list(v) for v in DoorEnv.workspace], cfg).to(device).eval()
+    )
     z = torch.randn(len(OBJECTS), LATENT, device=device)
     grid = Grid(decoder.lo.cpu().double().numpy(), decoder.hi.cpu().double().numpy(), res)
     sigma = field_values(decoder, z, grid.points)[0]
@@ -60,9 +61,13 @@ def measure(device: torch.device, res: int, repeats: int) -> dict[str, float]:
     forward = best_s(lambda: (field_values(decoder, z, grid.points), sync()), repeats)
     ex = extract(decoder, z, OBJECTS, res, level)
     whole = best_s(lambda: (extract(decoder, z, OBJECTS, res, level), sync()), repeats)
-    return {"extract_s": whole, "forward_s": forward, "ratio": whole / forward,
-            "faces": float(sum(len(s.mesh.faces) for s in ex.surfaces.values())),
-            "points": float(res**3 * len(OBJECTS))}
+    return {
+        "extract_s": whole,
+        "forward_s": forward,
+        "ratio": whole / forward,
+        "faces": float(sum(len(s.mesh.faces) for s in ex.surfaces.values())),
+        "points": float(res**3 * len(OBJECTS)),
+    }
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -74,8 +79,10 @@ def main(argv: list[str] | None = None) -> int:
     set_threads()
     device = resolve_device(args.device)
     r = measure(device, args.res, args.repeats)
-    print(f"device: {device}, threads: {torch.get_num_threads()}, grid {args.res}^3, "
-          f"{len(OBJECTS)} objects, {int(r['faces'])} faces")
+    print(
+        f"device: {device}, threads: {torch.get_num_threads()}, grid {args.res}^3, "
+        f"{len(OBJECTS)} objects, {int(r['faces'])} faces"
+    )
     print(f"{'measure':<44}{'seconds':>10}")
     print(f"{'decoder forward over the grid':<44}{r['forward_s']:10.3f}")
     print(f"{'extraction (objects + composed, colours)':<44}{r['extract_s']:10.3f}")

@@ -61,12 +61,20 @@ def matmul_rate(device: torch.device, repeats: int) -> float:
 def observation(n: int, device: torch.device) -> tuple[torch.Tensor, ...]:
     """n random 4-view, 2-object 64x64 observations with cameras around the workspace."""
     centre = torch.tensor([0.0, 0.0, 0.25])
-    cams = torch.stack([
-        nerf.look_at(centre + torch.tensor([1.2 * torch.cos(torch.tensor(a)),
-                                            1.2 * torch.sin(torch.tensor(a)), 0.6]),
-                     centre, 140.0, (64, 64))
-        for a in (0.3, 1.9, 3.4, 5.0)
-    ])  # fmt: skip
+    cams = torch.stack(
+        [
+            nerf.look_at(
+                centre
+                + torch.tensor(
+                    [1.2 * torch.cos(torch.tensor(a)), 1.2 * torch.sin(torch.tensor(a)), 0.6]
+                ),
+                centre,
+                140.0,
+                (64, 64),
+            )
+            for a in (0.3, 1.9, 3.4, 5.0)
+        ]
+    )
     images = torch.rand(n, 4, 64, 64, 3, device=device)
     masks = (torch.rand(n, 4, 2, 64, 64, device=device) > 0.7).float()
     return images, masks, cams.expand(n, 4, 3, 4).contiguous().to(device)
@@ -110,8 +118,9 @@ def frozen_field_ms(device: torch.device, seconds: float = 3.0, batch: int = 2) 
     / bool numpy in), `batch` observations a call, on one core (encode uses every core of the
     process's affinity: pinned to one for the measurement); the median over `seconds`."""
     torch.manual_seed(0)
-    frozen = FrozenEncoder(FieldEncoder(2, (64, 64), WORKSPACE, **FIELD_CPU), {"views": 4},
-                           str(device))  # fmt: skip
+    frozen = FrozenEncoder(
+        FieldEncoder(2, (64, 64), WORKSPACE, **FIELD_CPU), {"views": 4}, str(device)
+    )
     images, masks, cams = observation(batch, torch.device("cpu"))
     obs = ((images * 255).byte().numpy(), (masks > 0.5).numpy(), cams.numpy())
     pinned = hasattr(os, "sched_setaffinity") and device.type == "cpu"
@@ -167,12 +176,20 @@ def main(argv: list[str] | None = None) -> int:
         img_ok |= r["image"] <= 7.0
         rows = [
             ("fp32 matmul", f"{r['matmul']:9.1f} GFLOP/s", "reference", True),
-            (f"NeRF decoder fwd+bwd ({r['rows']} rows)", f"{r['decoder']:9.1f} GFLOP/s",
-             f"{100 * share:5.1f}% >= 35%", share >= 0.35),
-            ("image encoder, 16 x (4 views x 2 obj) 64px", f"{r['image']:9.2f} ms/obs",
-             "<= 7 ms (CPU)" if cpu else "reported", r["image"] <= 7.0 or not cpu),
+            (
+                f"NeRF decoder fwd+bwd ({r['rows']} rows)",
+                f"{r['decoder']:9.1f} GFLOP/s",
+                f"{100 * share:5.1f}% >= 35%",
+                share >= 0.35,
+            ),
+            (
+                "image encoder, 16 x (4 views x 2 obj) 64px",
+                f"{r['image']:9.2f} ms/obs",
+                "<= 7 ms (CPU)" if cpu else "reported",
+                r["image"] <= 7.0 or not cpu,
+            ),
             ("field encoder (40^3 grid), 16 obs", f"{r['field']:9.2f} ms/obs", "reported", True),
-        ]  # fmt: skip
+        ]
         for name, value, floor, ok in rows:
             print(f"{t:<8}{name:<44}{value:>18}  {floor:<15}{'yes' if ok else 'NO'}")
     fld = frozen_field_ms(device)
@@ -181,11 +198,15 @@ def main(argv: list[str] | None = None) -> int:
     floor = "<= 10 ms (CPU)" if cpu else "reported"
     print(f"{1:<8}{name:<44}{f'{fld:9.2f} ms/obs':>18}  {floor:<15}{'yes' if fld_ok else 'NO'}")
     results["frozen_field_cpu_ms"] = fld
-    print(f"floors (best thread count): decoder {'ok' if dec_ok else 'FAILED'}, "
-          f"image encoder {'ok' if img_ok else 'FAILED'}, "
-          f"cpu field encoder {'ok' if fld_ok else 'FAILED'}")  # fmt: skip
-    report("models", {**results, "decoder_floor_ok": dec_ok, "image_floor_ok": img_ok,
-                      "field_floor_ok": fld_ok})  # fmt: skip
+    print(
+        f"floors (best thread count): decoder {'ok' if dec_ok else 'FAILED'}, "
+        f"image encoder {'ok' if img_ok else 'FAILED'}, "
+        f"cpu field encoder {'ok' if fld_ok else 'FAILED'}"
+    )
+    report(
+        "models",
+        {**results, "decoder_floor_ok": dec_ok, "image_floor_ok": img_ok, "field_floor_ok": fld_ok},
+    )
     return 0 if dec_ok and img_ok and fld_ok else 1
 
 

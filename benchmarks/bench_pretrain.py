@@ -36,9 +36,14 @@ def main() -> int:
         data = Path(d) / "collect"
         collect.run(collect.Config(env="door", n=args.n, seed=0), {}, data)
         cfg = stages.load("pretrain").make_config(
-            "cpu", env="door", epochs=1000, minutes=args.limit, report_every=100,
-            checkpoints=(), device="cpu",
-        )  # fmt: skip
+            "cpu",
+            env="door",
+            epochs=1000,
+            minutes=args.limit,
+            report_every=100,
+            checkpoints=(),
+            device="cpu",
+        )
         out = Path(d) / "pretrain"
         out.mkdir()
         pretrain.run(cfg, {"data": data}, out)

@@ -86,11 +86,20 @@ def main() -> int:
     ap.add_argument("--repeats", type=int, default=3, help="runs of each input; medians compared")
     args = ap.parse_args()
     kw = (("res", 64), ("single_shape", False), ("views", 4))
-    s = TrainSettings.of(stages.load("ppo").make_config(
-        None, steps=args.steps, eval_every=10**9, eval_episodes=1, checkpoint_every=10**9,
-        n_steps=args.n_steps))  # fmt: skip
-    print(f"PPO, n_envs={args.n_envs}, n_steps={args.n_steps} per env, encoder device="
-          f"{args.device}, cores={len(os.sched_getaffinity(0))}")
+    s = TrainSettings.of(
+        stages.load("ppo").make_config(
+            None,
+            steps=args.steps,
+            eval_every=10**9,
+            eval_episodes=1,
+            checkpoint_every=10**9,
+            n_steps=args.n_steps,
+        )
+    )
+    print(
+        f"PPO, n_envs={args.n_envs}, n_steps={args.n_steps} per env, encoder device="
+        f"{args.device}, cores={len(os.sched_getaffinity(0))}"
+    )
     print(f"{'env':<6} {'policy input':<30} {'steps':>7} {'seconds':>8} {'steps/s':>9}")
     results: dict[str, object] = {"device": args.device, "n_envs": args.n_envs, "floor": FLOOR}
     ok = True
@@ -98,28 +107,42 @@ def main() -> int:
         encoder = study_encoder(env, args.device, args.cnn_width)
         dim = int(np.prod(ENVS[env](views=1, res=8).observation_space["keypoints"].shape))
         keypoints, image = StateFeatures("keypoints", dim), EncoderFeatures(encoder)
-        runs = [("keypoints, with rendering", keypoints, image.keys + keypoints.keys),
-                ("image encoder, in the workers", image, image.keys)]
+        runs = [
+            ("keypoints, with rendering", keypoints, image.keys + keypoints.keys),
+            ("image encoder, in the workers", image, image.keys),
+        ]
         if env == "door":
             runs.append(("image encoder, main process", MainProcessFeatures(encoder), image.keys))
         measured: dict[str, list[float]] = {}
         for _ in range(args.repeats):  # interleaved, so a slow minute of the machine hits all
             for name, feats, observe in runs:
                 with tempfile.TemporaryDirectory() as tmp:
-                    res = train(NerfrlEnvFn(env, kw, observe), feats, s, Path(tmp), args.n_envs,
-                                progress=False)
+                    res = train(
+                        NerfrlEnvFn(env, kw, observe),
+                        feats,
+                        s,
+                        Path(tmp),
+                        args.n_envs,
+                        progress=False,
+                    )
                 measured.setdefault(name, []).append(res.steps_per_s)
-                print(f"{env:<6} {name:<30} {res.steps:>7} {res.train_seconds:>8.1f} "
-                      f"{res.steps_per_s:>9.1f}", flush=True)
+                print(
+                    f"{env:<6} {name:<30} {res.steps:>7} {res.train_seconds:>8.1f} "
+                    f"{res.steps_per_s:>9.1f}",
+                    flush=True,
+                )
         rates = {name: float(np.median(v)) for name, v in measured.items()}
         encoder.threads = 1
         enc_ms = encode_ms_per_obs(encoder, 1)
         ratio = rates["image encoder, in the workers"] / rates["keypoints, with rendering"]
         ok &= ratio >= FLOOR
-        row = {"runs_steps_per_s": measured,
-               "keypoints_render_steps_per_s": rates["keypoints, with rendering"],
-               "encoder_steps_per_s": rates["image encoder, in the workers"],
-               "encoder_ms_per_obs_one_thread": enc_ms, "of_keypoints": ratio}  # fmt: skip
+        row = {
+            "runs_steps_per_s": measured,
+            "keypoints_render_steps_per_s": rates["keypoints, with rendering"],
+            "encoder_steps_per_s": rates["image encoder, in the workers"],
+            "encoder_ms_per_obs_one_thread": enc_ms,
+            "of_keypoints": ratio,
+        }
         line = f"{env:<6} encoder {enc_ms:.2f} ms/obs on one thread; {ratio:.2f} of keypoint PPO"
         if "image encoder, main process" in rates:
             row["main_process_steps_per_s"] = rates["image encoder, main process"]

@@ -115,9 +115,11 @@ def main() -> int:
         for how, (ds, model, opt, batches) in runs.items():
             timing[how] += steps(model, opt, ds, batches[i : i + block])
     ratio = timing["memory"] / timing["stream"]
-    print(f"cpu preset, door 150x200, {a.speed_steps} steps each, one core: in memory "
-          f"{a.speed_steps / timing['memory']:.2f} steps/s, streamed "
-          f"{a.speed_steps / timing['stream']:.2f} steps/s: ratio {ratio:.2f} (floor 0.8)")
+    print(
+        f"cpu preset, door 150x200, {a.speed_steps} steps each, one core: in memory "
+        f"{a.speed_steps / timing['memory']:.2f} steps/s, streamed "
+        f"{a.speed_steps / timing['stream']:.2f} steps/s: ratio {ratio:.2f} (floor 0.8)"
+    )
 
     gb = big_bytes(big) / 2**30
     epoch = measure("epoch", big, a.steps)
@@ -125,19 +127,35 @@ def main() -> int:
     alone = measure("paper:memory", small, a.steps)
     cpu = measure("cpu:stream", big, a.steps)
     print(f"door {a.n} x 4 views at 150x200: {gb:.1f} GB uncompressed images and masks")
-    print(f"  one epoch of batches streamed ({epoch['batches']} batches, {epoch['seconds']:.0f} s):"
-          f" peak RSS {epoch['peak_rss_gb']:.2f} GB (cache peak {epoch['cache_peak_mb']:.0f} MB)")
-    print(f"  paper architecture, {a.steps} steps streamed: peak RSS "
-          f"{streamed['peak_rss_gb']:.2f} GB, {streamed['seconds_per_step']:.1f} s/step; the same"
-          f" on {a.small} samples in memory: {alone['peak_rss_gb']:.2f} GB")
-    print(f"  cpu preset, {a.steps} steps streamed: peak RSS {cpu['peak_rss_gb']:.2f} GB, "
-          f"{cpu['seconds_per_step']:.1f} s/step")
+    print(
+        f"  one epoch of batches streamed ({epoch['batches']} batches, {epoch['seconds']:.0f} s):"
+        f" peak RSS {epoch['peak_rss_gb']:.2f} GB (cache peak {epoch['cache_peak_mb']:.0f} MB)"
+    )
+    print(
+        f"  paper architecture, {a.steps} steps streamed: peak RSS "
+        f"{streamed['peak_rss_gb']:.2f} GB, {streamed['seconds_per_step']:.1f} s/step; the same"
+        f" on {a.small} samples in memory: {alone['peak_rss_gb']:.2f} GB"
+    )
+    print(
+        f"  cpu preset, {a.steps} steps streamed: peak RSS {cpu['peak_rss_gb']:.2f} GB, "
+        f"{cpu['seconds_per_step']:.1f} s/step"
+    )
     ok_speed = ratio >= 0.8
     ok_memory = streamed["peak_rss_gb"] < max(LIMIT_GB, alone["peak_rss_gb"] + CACHE_MB / 1024)
-    report("stream", {"dataset_gb": gb, "n": a.n, "speed_ratio": ratio, "speed_ok": ok_speed,
-                      "epoch": epoch, "paper_streamed": streamed, "paper_in_memory_small": alone,
-                      "cpu_streamed": cpu,
-                      "memory_ok": ok_memory})  # fmt: skip
+    report(
+        "stream",
+        {
+            "dataset_gb": gb,
+            "n": a.n,
+            "speed_ratio": ratio,
+            "speed_ok": ok_speed,
+            "epoch": epoch,
+            "paper_streamed": streamed,
+            "paper_in_memory_small": alone,
+            "cpu_streamed": cpu,
+            "memory_ok": ok_memory,
+        },
+    )
     return 0 if ok_speed and ok_memory else 1
 
 

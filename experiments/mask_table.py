@@ -33,8 +33,11 @@ def evals_of(store: Store, ppo_id: str, episodes: int = EPISODES) -> dict[str, d
     for m in store.root.glob("eval/*/manifest.json"):
         man = json.loads(m.read_text())
         p = man["params"]
-        if (man["inputs"].get("policy") != ppo_id or p.get("checkpoint") != "best"
-                or p.get("episodes") != episodes):
+        if (
+            man["inputs"].get("policy") != ppo_id
+            or p.get("checkpoint") != "best"
+            or p.get("episodes") != episodes
+        ):
             continue
         level = p["mask_perturb"]
         if level not in found or man["created"] > found[level][0]:
@@ -45,8 +48,13 @@ def evals_of(store: Store, ppo_id: str, episodes: int = EPISODES) -> dict[str, d
 def encoder_runs(store: Store, env: str, steps: int) -> list[Artifact]:
     """The store's ppo runs of `env` with `steps` whose policy reads a frozen encoder, oldest
     first."""
-    runs = [a for a in store.artifacts("ppo") if a.manifest.get("env") == env
-            and a.manifest["params"].get("steps") == steps and "encoder" in a.manifest["inputs"]]
+    runs = [
+        a
+        for a in store.artifacts("ppo")
+        if a.manifest.get("env") == env
+        and a.manifest["params"].get("steps") == steps
+        and "encoder" in a.manifest["inputs"]
+    ]
     return sorted(runs, key=lambda a: a.manifest["created"])
 
 
@@ -99,8 +107,10 @@ def render(rows: dict[str, Seeds], earlier: str = "") -> list[str]:
     unrounded values)."""
     before = parse(earlier)
     kept = {name: line for name, line in written(earlier).items() if before[name] == rows.get(name)}
-    lines = ["| method | seeds | " + " | ".join(f"{lv} perturbation" for lv in LEVELS) + " |",
-             "| --- | --- |" + " --- |" * len(LEVELS)]  # fmt: skip
+    lines = [
+        "| method | seeds | " + " | ".join(f"{lv} perturbation" for lv in LEVELS) + " |",
+        "| --- | --- |" + " --- |" * len(LEVELS),
+    ]
     for name, by_seed in rows.items():
         if name in kept:
             lines.append(kept[name])
@@ -110,8 +120,13 @@ def render(rows: dict[str, Seeds], earlier: str = "") -> list[str]:
         for level in LEVELS:
             values = [by_seed[s].get(level) for s in seeds]
             got = [v for v in values if v is not None]
-            cells.append("–" if not got else f"{sum(got) / len(got):.2f} (" + ", ".join(
-                "–" if v is None else f"{v:.2f}" for v in values) + ")")  # fmt: skip
+            cells.append(
+                "–"
+                if not got
+                else f"{sum(got) / len(got):.2f} ("
+                + ", ".join("–" if v is None else f"{v:.2f}" for v in values)
+                + ")"
+            )
         lines.append(f"| {name} | {' '.join(map(str, seeds))} | " + " | ".join(cells) + " |")
     return lines
 

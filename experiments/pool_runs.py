@@ -19,8 +19,9 @@ from pathlib import Path
 from nerfrl.stages import compare
 
 
-def pool(files: list[Path], only: str | None = None,
-         methods: set[str] | None = None) -> list[compare.Run]:
+def pool(
+    files: list[Path], only: str | None = None, methods: set[str] | None = None
+) -> list[compare.Run]:
     """Every run of the files, one per (env, method, seed), the later file's where they meet;
     with `only`, those whose method the regular expression matches (anywhere in the name); with
     `methods`, those whose method is one of them."""
@@ -41,11 +42,17 @@ def pool(files: list[Path], only: str | None = None,
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--out", type=Path, required=True)
-    ap.add_argument("--at-steps", type=int, action="append", default=[],
-                    help="a step of the IQM columns (repeat it, as for compare)")
+    ap.add_argument(
+        "--at-steps",
+        type=int,
+        action="append",
+        default=[],
+        help="a step of the IQM columns (repeat it, as for compare)",
+    )
     ap.add_argument("--only", default=None, help="pool only methods matching this regex")
-    ap.add_argument("--methods-of", type=Path, default=None,
-                    help="pool only the methods of this runs.csv")
+    ap.add_argument(
+        "--methods-of", type=Path, default=None, help="pool only the methods of this runs.csv"
+    )
     ap.add_argument("files", type=Path, nargs="+")
     args = ap.parse_args()
     methods = None
@@ -53,8 +60,9 @@ def main() -> None:
         methods = {r.method for r in compare.read_runs(args.methods_of)}
     runs = pool(args.files, args.only, methods)
     if not runs:
-        sys.exit(f"pool_runs: no run matches --only {args.only!r} and --methods-of "
-                 f"{args.methods_of}")
+        sys.exit(
+            f"pool_runs: no run matches --only {args.only!r} and --methods-of {args.methods_of}"
+        )
     args.out.mkdir(parents=True, exist_ok=True)
     compare.write_runs(args.out / "runs.csv", runs)
     print(compare.summarise(compare.Config(at_steps=tuple(args.at_steps)), runs, args.out))

@@ -37,10 +37,17 @@ def names(p: dict) -> tuple[str, str]:
     """A pretrain's row name as `compare` names its runs' method (the method, untrained, a
     convnet width other than 32) and the tag of its figures' file names."""
     width, untrained = other_width(p), p["epochs"] == 0
-    name = (method_label(p["encoder"], p["decoder"]) + (", untrained" if untrained else "")
-            + (f", width {width}" if width else ""))
-    tag = (("field-" if p["encoder"] == "field" else "") + p["decoder"]
-           + ("-untrained" if untrained else "") + (f"-width{width}" if width else ""))
+    name = (
+        method_label(p["encoder"], p["decoder"])
+        + (", untrained" if untrained else "")
+        + (f", width {width}" if width else "")
+    )
+    tag = (
+        ("field-" if p["encoder"] == "field" else "")
+        + p["decoder"]
+        + ("-untrained" if untrained else "")
+        + (f"-width{width}" if width else "")
+    )
     return name, tag
 
 

@@ -39,8 +39,10 @@ def table(folder: Path, at_steps: list[int]) -> str:
     md = folder / "representation.md"
     rep = representation(md) if md.exists() else {}
     steps = " | ".join(f"IQM at {s:,} (95% CI)" for s in at_steps)
-    lines = [f"| method | seeds | report | probes (mlp R^2, other seed) | {steps} | AUC |",
-             "| --- " * (5 + len(at_steps)) + "|"]  # fmt: skip
+    lines = [
+        f"| method | seeds | report | probes (mlp R^2, other seed) | {steps} | AUC |",
+        "| --- " * (5 + len(at_steps)) + "|",
+    ]
     with (folder / "summary.csv").open() as f:
         rows = list(csv.DictReader(f))
     several = len({row["env"] for row in rows}) > 1  # push beside push-single: name the env
@@ -50,12 +52,16 @@ def table(folder: Path, at_steps: list[int]) -> str:
         probes = cells[7].split(" / ")[0] if cells else "-"
         iqm = " | ".join(
             f"{float(row[f'iqm_{s}']):.2f} [{float(row[f'iqm_{s}_low']):.2f}, "
-            f"{float(row[f'iqm_{s}_high']):.2f}]" if row[f"iqm_{s}"] != "nan" else "-"
+            f"{float(row[f'iqm_{s}_high']):.2f}]"
+            if row[f"iqm_{s}"] != "nan"
+            else "-"
             for s in at_steps
         )
         name = f"{method} ({row['env']})" if several else method
-        lines.append(f"| {name} | {len(row['seeds'].split())} | {report_cell(cells)} "
-                     f"| {probes} | {iqm} | {float(row['auc']):.2f} |")  # fmt: skip
+        lines.append(
+            f"| {name} | {len(row['seeds'].split())} | {report_cell(cells)} "
+            f"| {probes} | {iqm} | {float(row['auc']):.2f} |"
+        )
     return "\n".join(lines) + "\n"
 
 

@@ -63,21 +63,47 @@ def chain(tmp_path_factory: pytest.TempPathFactory) -> dict[str, str]:
     data = cli(store, "collect", "push", "--n", "12", "--res", "24", "--workers", "1")
     assert cli(store, "collect", "push", "--n", "12", "--res", "24", "--workers", "2") == data
     pre = cli(
-        store, "pretrain", "--encoder", "image", "--decoder", "comp-nerf", "--data", data[:8],
-        "--epochs", "1", "--rays", "16", "--samples", "8", "--device", "cpu",
-        "--report-geometry", "1", *CONVNET_FLAGS,
+        store,
+        "pretrain",
+        "--encoder",
+        "image",
+        "--decoder",
+        "comp-nerf",
+        "--data",
+        data[:8],
+        "--epochs",
+        "1",
+        "--rays",
+        "16",
+        "--samples",
+        "8",
+        "--device",
+        "cpu",
+        "--report-geometry",
+        "1",
+        *CONVNET_FLAGS,
     )
     frozen = cli(store, "freeze", "--from", pre[:8], "--checkpoint", "last")
     rendered = cli(store, "render", pre[:8], "--sample", "0", "--no-orbit")
-    meshed = cli(store, "render", pre[:8], "--no-orbit", "--mesh", "--mesh-res", "16",
-                 "--geometry", "2")
+    meshed = cli(
+        store, "render", pre[:8], "--no-orbit", "--mesh", "--mesh-res", "16", "--geometry", "2"
+    )
     policy = cli(store, "ppo", "--encoder", frozen[:8], *PPO)
     evaluated = cli(store, "eval", "--policy", policy[:8], "--episodes", "2", "--video", "1")
     state = cli(store, "ppo", "--state", "keypoints", "--env", "push", *PPO)
     compared = cli(store, "compare", policy[:8], state[:8])
-    return {"store": str(store), "collect": data, "pretrain": pre, "freeze": frozen,
-            "render": rendered, "mesh": meshed, "ppo": policy, "eval": evaluated, "state": state,
-            "compare": compared}
+    return {
+        "store": str(store),
+        "collect": data,
+        "pretrain": pre,
+        "freeze": frozen,
+        "render": rendered,
+        "mesh": meshed,
+        "ppo": policy,
+        "eval": evaluated,
+        "state": state,
+        "compare": compared,
+    }
 
 
 @pytest.fixture(scope="session")

@@ -23,8 +23,10 @@ CASES: list[tuple[tuple[str, ...], str]] = [
     (("pretrain", "--data", "{collect}", "--latent", "0"), "latent = 0"),
     (("pretrain", "--data", "{collect}", "--epochs", "-1"), "epochs = -1"),
     (("pretrain", "--data", "{collect}", "--decoder", "gan"), "valid decoders: comp-nerf"),
-    (("pretrain", "--data", "{collect}", "--encoder", "field", "--decoder", "curl"),
-     "cannot train encoder 'field'; valid: image"),
+    (
+        ("pretrain", "--data", "{collect}", "--encoder", "field", "--decoder", "curl"),
+        "cannot train encoder 'field'; valid: image",
+    ),
     (("pretrain", "--data", "{collect}", "--norm", "layer"), "valid: batch, group, none"),
     (("pretrain", "--data", "{collect}", "--cnn", "vgg"), "valid: resnet18, convnet"),
     (("pretrain", "--data", "{collect}", "--cnn-width", "12"), "valid: 8, 16, 32, 64"),
@@ -95,13 +97,15 @@ def test_a_bug_exits_1_with_the_debug_hint(chain: dict[str, str], monkeypatch) -
         raise ZeroDivisionError("injected")
 
     monkeypatch.setattr(module, "run", broken)
-    code, _, err = run_cli(Path(chain["store"]), "ppo", "--state", "random", "--env", "push",
-                           "--seed", "7", *PPO)  # fmt: skip
+    code, _, err = run_cli(
+        Path(chain["store"]), "ppo", "--state", "random", "--env", "push", "--seed", "7", *PPO
+    )
     lines = err.strip().splitlines()
     assert code == 1 and len(lines) == 1 and "ZeroDivisionError: injected" in lines[0]
     assert "--debug" in lines[0]
     # numpy's and torch's ValueErrors are bugs too, not bad input
     monkeypatch.setattr(module, "run", lambda *a: int("not a number"))
-    code, _, err = run_cli(Path(chain["store"]), "ppo", "--state", "random", "--env", "push",
-                           "--seed", "7", *PPO)  # fmt: skip
+    code, _, err = run_cli(
+        Path(chain["store"]), "ppo", "--state", "random", "--env", "push", "--seed", "7", *PPO
+    )
     assert code == 1 and "ValueError" in err and "--debug" in err

@@ -194,8 +194,21 @@ def test_unknown_stage_name() -> None:
 def test_a_real_stage_prints_only_its_id_on_stdout(tmp_path: Path) -> None:
     """Progress and chatter go to stderr, so `id=$(nerfrl collect ...)` captures just the id
     (a progress bar on stdout once killed a long run when its reader went away)."""
-    cmd = [sys.executable, "-m", "nerfrl", "--store", str(tmp_path), "collect", "push",
-           "--n", "4", "--res", "16", "--workers", "1"]
+    cmd = [
+        sys.executable,
+        "-m",
+        "nerfrl",
+        "--store",
+        str(tmp_path),
+        "collect",
+        "push",
+        "--n",
+        "4",
+        "--res",
+        "16",
+        "--workers",
+        "1",
+    ]
     out = subprocess.run(cmd, capture_output=True, text=True, check=True)
     (artifact,) = Store(tmp_path).artifacts("collect")
     assert out.stdout == artifact.id + "\n"
@@ -204,6 +217,7 @@ def test_a_real_stage_prints_only_its_id_on_stdout(tmp_path: Path) -> None:
 def test_show_config_prints_each_value_with_its_source_and_builds_nothing(tmp_path: Path) -> None:
     store = tmp_path / "store"
     store.mkdir()
-    code = main(["--store", str(store), "collect", "door", "--preset", "cpu", "--n", "10",
-                 "--show-config"])  # fmt: skip
+    code = main(
+        ["--store", str(store), "collect", "door", "--preset", "cpu", "--n", "10", "--show-config"]
+    )
     assert code == 0 and Store(store).artifacts() == []

@@ -72,18 +72,25 @@ def test_a_moved_or_copied_store_keeps_working_with_the_same_ids(
         assert cli(store, "ppo", "--encoder", chain["freeze"][:8], *PPO) == chain["ppo"]
         if store == copied:
             continue
-        assert cli(store, "freeze", "--from", chain["pretrain"][:8], "--checkpoint", "last") \
+        assert (
+            cli(store, "freeze", "--from", chain["pretrain"][:8], "--checkpoint", "last")
             == chain["freeze"]
-        assert cli(store, "render", chain["pretrain"][:8], "--sample", "0", "--no-orbit") \
+        )
+        assert (
+            cli(store, "render", chain["pretrain"][:8], "--sample", "0", "--no-orbit")
             == chain["render"]
-        assert cli(store, "eval", "--policy", chain["ppo"][:8], "--episodes", "2",
-                   "--video", "1") == chain["eval"]
+        )
+        assert (
+            cli(store, "eval", "--policy", chain["ppo"][:8], "--episodes", "2", "--video", "1")
+            == chain["eval"]
+        )
         assert cli(store, "compare", chain["ppo"][:8], chain["state"][:8]) == chain["compare"]
         # new work in the moved store follows its lineage there: other options, new artifacts
-        assert cli(store, "render", chain["pretrain"][:8], "--sample", "1", "--no-orbit") \
+        assert (
+            cli(store, "render", chain["pretrain"][:8], "--sample", "1", "--no-orbit")
             != chain["render"]
-        assert cli(store, "eval", "--policy", chain["ppo"][:8], "--episodes", "1") \
-            != chain["eval"]
+        )
+        assert cli(store, "eval", "--policy", chain["ppo"][:8], "--episodes", "1") != chain["eval"]
 
 
 @pytest.mark.slow
@@ -93,9 +100,16 @@ def test_demo_at_an_even_smaller_size_runs_end_to_end_and_then_reuses(tmp_path: 
     raw["methods"] = ["comp+image", "keypoints"]  # one learned and one state method
     raw["collect"] = {"n": 12, "res": 24}
     raw["pretrain"] = {"epochs": 1, "rays": 16, "samples": 8, **CONVNET}  # the demo's CNN
-    raw["ppo"] = {"steps": 64, "eval_every": 64, "eval_episodes": 1, "n_envs": 1,
-                  "n_steps": 64, "batch_size": 32, "normalize": True,
-                  "keypoints": {"steps": 128}}  # fmt: skip
+    raw["ppo"] = {
+        "steps": 64,
+        "eval_every": 64,
+        "eval_episodes": 1,
+        "n_envs": 1,
+        "n_steps": 64,
+        "batch_size": 32,
+        "normalize": True,
+        "keypoints": {"steps": 128},
+    }
     raw["eval"] = {"episodes": 2}
     raw["render"] = {"mesh": True, "mesh_res": 16, "geometry": 1, "orbit": False}
     lines = []
@@ -121,8 +135,11 @@ def test_demo_at_an_even_smaller_size_runs_end_to_end_and_then_reuses(tmp_path: 
     assert "final success" in o.getvalue() and ".png" in o.getvalue()
     assert "door comp+image: " in o.getvalue() and "quality.png" in o.getvalue()
     assert "IoU pusher" in o.getvalue()  # the table of the surfaces' geometry
-    steps = {n.label: s.find("ppo", n.id).manifest["metrics"]["steps"]
-             for n in plan.nodes if n.stage == "ppo"}  # fmt: skip
+    steps = {
+        n.label: s.find("ppo", n.id).manifest["metrics"]["steps"]
+        for n in plan.nodes
+        if n.stage == "ppo"
+    }
     assert steps["door keypoints seed 0"] > steps["door comp+image @best seed 0"]
     before = {a.id: a.manifest["created"] for a in s.artifacts()}
     o, e = io.StringIO(), io.StringIO()
@@ -160,11 +177,23 @@ def test_non_square_images_end_to_end(tmp_path: Path) -> None:
     data = cli(store, "collect", "door", "--n", "12", "--res", "24x32", "--workers", "1")
     s = Store(store)
     assert s.find("collect", data).manifest["params"]["res"] == [24, 32]
-    pre = cli(store, "pretrain", "--data", data[:8], "--epochs", "1", "--rays", "16",
-              "--samples", "8", *CONVNET_FLAGS)
+    pre = cli(
+        store,
+        "pretrain",
+        "--data",
+        data[:8],
+        "--epochs",
+        "1",
+        "--rays",
+        "16",
+        "--samples",
+        "8",
+        *CONVNET_FLAGS,
+    )
     frozen = cli(store, "freeze", "--from", pre[:8], "--checkpoint", "last")
     assert json.loads((s.find("freeze", frozen).path / "encoder.json").read_text())["spec"][
-        "res"] == [24, 32]
+        "res"
+    ] == [24, 32]
     rendered = cli(store, "render", pre[:8], "--no-orbit")
     with Image.open(s.find("render", rendered).path / "views.png") as views:
         assert views.size == (4 * 32, 4 * 24)  # 4 views wide; input, composed, 2 objects high

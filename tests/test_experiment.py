@@ -29,8 +29,14 @@ STATE_ONLY = {
     "envs": ["push"],
     "methods": ["keypoints", "random"],
     "seeds": [0],
-    "ppo": {"steps": 128, "eval_every": 64, "eval_episodes": 2, "n_steps": 64, "batch_size": 32,
-            "n_envs": 1},
+    "ppo": {
+        "steps": 128,
+        "eval_every": 64,
+        "eval_episodes": 2,
+        "n_steps": 64,
+        "batch_size": 32,
+        "n_envs": 1,
+    },
 }
 
 
@@ -79,11 +85,19 @@ def test_pretrain_nodes_get_the_presets_per_env_entries() -> None:
     data (door: the posed tri-plane), not the preset's base entry."""
     from nerfrl import stages
 
-    exp = Experiment.from_dict({"name": "envs", "preset": "cpu", "envs": ["door", "push"],
-                                "methods": ["comp+image"], "seeds": [0]})  # fmt: skip
+    exp = Experiment.from_dict(
+        {
+            "name": "envs",
+            "preset": "cpu",
+            "envs": ["door", "push"],
+            "methods": ["comp+image"],
+            "seeds": [0],
+        }
+    )
     pre = {n.label.split()[0]: n.cfg for n in expand(exp).nodes if n.stage == "pretrain"}
-    want = stages.load("pretrain").make_config("cpu", env="door", encoder="image",
-                                               decoder="comp-nerf")  # fmt: skip
+    want = stages.load("pretrain").make_config(
+        "cpu", env="door", encoder="image", decoder="comp-nerf"
+    )
     assert pre["door"] == want and pre["door"].pose and pre["door"].field == "triplane"
     assert not pre["push"].pose and pre["push"].epochs == 4
 
@@ -96,28 +110,45 @@ def test_changing_one_budget_changes_only_downstream_ids() -> None:
     assert a.keys() == b.keys()
     changed = {k for k in a if a[k] != b[k]}
     # the dataset and encoder stay; every ppo run and the compare change
-    assert changed == {"door compare", "door comp+image @best seed 0", "door keypoints seed 0",
-                       "door random seed 0"}
+    assert changed == {
+        "door compare",
+        "door comp+image @best seed 0",
+        "door keypoints seed 0",
+        "door random seed 0",
+    }
 
 
 def test_a_method_table_overrides_only_that_methods_nodes() -> None:
-    raw = {"envs": ["door"], "methods": ["comp+image", "keypoints", "random"],
-           "ppo": {"steps": 2000, "keypoints": {"steps": 9000}}}  # fmt: skip
-    steps = {n.label: n.cfg.steps for n in expand(Experiment.from_dict(raw)).nodes
-             if n.stage == "ppo"}  # fmt: skip
-    assert steps == {"door comp+image @best seed 0": 2000, "door keypoints seed 0": 9000,
-                     "door random seed 0": 2000}  # fmt: skip
+    raw = {
+        "envs": ["door"],
+        "methods": ["comp+image", "keypoints", "random"],
+        "ppo": {"steps": 2000, "keypoints": {"steps": 9000}},
+    }
+    steps = {
+        n.label: n.cfg.steps for n in expand(Experiment.from_dict(raw)).nodes if n.stage == "ppo"
+    }
+    assert steps == {
+        "door comp+image @best seed 0": 2000,
+        "door keypoints seed 0": 9000,
+        "door random seed 0": 2000,
+    }
     for bad in ({"ppo": {"conv-c": {"steps": 1}}}, {"collect": {"keypoints": {"n": 8}}}):
         with pytest.raises(ConfigError, match=r"per-method table .* comp\+image, keypoints"):
             Experiment.from_dict({"envs": ["door"], "methods": ["comp+image", "keypoints"], **bad})
 
 
 def test_a_render_table_adds_surfaces_for_every_nerf_checkpoint() -> None:
-    raw = {"envs": ["mug"], "methods": ["comp+image", "conv-c"], "checkpoints": ["10", "best"],
-           "render": {"mesh": True, "geometry": 8}}  # fmt: skip
+    raw = {
+        "envs": ["mug"],
+        "methods": ["comp+image", "conv-c"],
+        "checkpoints": ["10", "best"],
+        "render": {"mesh": True, "geometry": 8},
+    }
     renders = [n for n in expand(Experiment.from_dict(raw)).nodes if n.stage == "render"]
     assert sorted((n.label, n.cfg.checkpoint) for n in renders) == [
-        ("mug comp+image @10 render", "10"), ("mug comp+image @best render", "best")]
+        ("mug comp+image @10 render", "10"),
+        ("mug comp+image @best render", "best"),
+    ]
     assert all(n.cfg.mesh and n.cfg.geometry == 8 for n in renders)
     del raw["render"]
     assert not any(n.stage == "render" for n in expand(Experiment.from_dict(raw)).nodes)
@@ -172,7 +203,9 @@ def test_resume_after_kill_reuses_finished_and_recomputes_half_done(tmp_path: Pa
     env = {**os.environ, "MUJOCO_GL": os.environ.get("MUJOCO_GL", "egl")}
     proc = subprocess.Popen(
         [sys.executable, "-m", "nerfrl", "--store", str(store), "run", str(path)],
-        stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, env=env,
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.DEVNULL,
+        env=env,
     )
     deadline = time.time() + 120
     while time.time() < deadline and not Store(store).artifacts("ppo"):
@@ -218,8 +251,8 @@ def test_local_jobs_and_ray_executors_give_identical_artifacts(
 BAD_FILES = [
     ('seeds = ["zero"]', "seeds = ['zero'] is not a list of integers"),
     ("seeds = 1", "seeds = 1 is not a list of integers"),
-    ('name = 3', "name = 3 is not a string"),
-    ('sedes = [1]', "unknown key 'sedes'; valid:"),
+    ("name = 3", "name = 3 is not a string"),
+    ("sedes = [1]", "unknown key 'sedes'; valid:"),
     ('preset = "huge"', "unknown preset 'huge'; valid: tiny, cpu, paper"),
     ("pretrain = 3", "pretrain = 3 is not a table"),
     ('[ppo]\nsteps = "many"', "ppo: steps = 'many' (from file [ppo]) is not an integer"),
@@ -245,15 +278,17 @@ def test_every_malformed_experiment_value_is_one_line_exit_2(
 
 def test_dry_run_shows_each_nodes_config_and_where_each_value_came_from(tmp_path: Path) -> None:
     path = tmp_path / "e.toml"
-    path.write_text('envs = ["door"]\nmethods = ["comp+image"]\npreset = "cpu"\n'
-                    "[pretrain]\nlr = 0.002\n[ppo.\"comp+image\"]\nsteps = 4096\n")
+    path.write_text(
+        'envs = ["door"]\nmethods = ["comp+image"]\npreset = "cpu"\n'
+        '[pretrain]\nlr = 0.002\n[ppo."comp+image"]\nsteps = 4096\n'
+    )
     (tmp_path / "store").mkdir()
     code, out, err = cli(tmp_path / "store", "run", str(path), "--dry-run")
     assert code == 0, err
     text = " ".join(out.split())
-    pretrain = text[text.index("pretrain "):text.index("freeze ")]
+    pretrain = text[text.index("pretrain ") : text.index("freeze ")]
     assert "lr = 0.002 # file [pretrain]" in pretrain
     assert "steps = 3000 # preset cpu:door" in pretrain
-    ppo = text[text.index(" ppo "):]
+    ppo = text[text.index(" ppo ") :]
     assert "steps = 4096 # file [ppo.comp+image]" in ppo
     assert "views = 4 # encoder's data" in ppo

@@ -8,8 +8,17 @@ import ast
 from pathlib import Path
 
 SRC = Path(__file__).resolve().parents[1] / "src" / "nerfrl"
-LAYER = {"__main__": -1, "cli": 0, "experiment": 1, "stages": 2, "envs": 3, "models": 3, "rl": 3,
-         "plots": 3, "store": 4}  # fmt: skip
+LAYER = {
+    "__main__": -1,
+    "cli": 0,
+    "experiment": 1,
+    "stages": 2,
+    "envs": 3,
+    "models": 3,
+    "rl": 3,
+    "plots": 3,
+    "store": 4,
+}
 SHARED = {"errors", "names", "progress", "flags", "__init__"}
 
 
@@ -28,8 +37,11 @@ def imports() -> list[tuple[str, str]]:
         for node in ast.walk(ast.parse(path.read_text())):
             if isinstance(node, ast.ImportFrom) and node.module and node.level == 0:
                 names = [f"{node.module}.{a.name}" for a in node.names]
-                targets = [node.module] + [n for n in names if (SRC.parent / n.replace(
-                    ".", "/")).with_suffix(".py").is_file()]  # fmt: skip
+                targets = [node.module] + [
+                    n
+                    for n in names
+                    if (SRC.parent / n.replace(".", "/")).with_suffix(".py").is_file()
+                ]
             elif isinstance(node, ast.Import):
                 targets = [a.name for a in node.names]
             else:

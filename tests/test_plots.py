@@ -19,8 +19,11 @@ def test_a_variant_takes_its_paper_colour_where_the_figure_lacks_the_method() ->
     """The width-8 figure has no plain comp.+image row: its width-8 row takes that colour, not
     the untrained one, and a figure that has the plain row keeps it there."""
     nerf = tuple(c / 255 for c in PAPER_COLOURS["NeRF-RL comp.+image"])
-    w8 = ["NeRF-RL comp.+image, untrained, width 8 (standardised)",
-          "NeRF-RL comp.+image, width 8 (standardised)", "Conv. Autoencoder, c, width 8"]
+    w8 = [
+        "NeRF-RL comp.+image, untrained, width 8 (standardised)",
+        "NeRF-RL comp.+image, width 8 (standardised)",
+        "Conv. Autoencoder, c, width 8",
+    ]
     got = colours(w8)
     assert got[1] == nerf and got[0] != nerf
     assert got[2] == tuple(c / 255 for c in PAPER_COLOURS["Conv. Autoencoder, c"])
@@ -38,8 +41,9 @@ def test_line_styles_part_the_nerf_rows_from_baselines_of_the_same_colour() -> N
 
 def test_figures_are_written(tmp_path: Path) -> None:
     s = np.array([0, 1, 2])
-    c = MethodCurve("CURL", s, np.array([0, 0.5, 1]), np.array([0, 0.4, 0.9]),
-                    np.array([0, 0.6, 1]), 3)
+    c = MethodCurve(
+        "CURL", s, np.array([0, 0.5, 1]), np.array([0, 0.4, 0.9]), np.array([0, 0.6, 1]), 3
+    )
     paths = plot_methods([c], tmp_path / "fig", "push")
     assert [p.suffix for p in paths] == [".png", ".svg", ".pdf"]
     assert all(p.stat().st_size > 1000 for p in paths)

@@ -182,8 +182,13 @@ def pretrain(
     stage = stages.load("pretrain")
     store = _store()
     inputs = {"data": _resolve_input(store, "data", "collect", data, env)}
-    cfg = _config(stage, preset, inputs["data"].manifest.get("env"),
-                  {**overrides, "device": device}, show=show_config)  # fmt: skip
+    cfg = _config(
+        stage,
+        preset,
+        inputs["data"].manifest.get("env"),
+        {**overrides, "device": device},
+        show=show_config,
+    )
     _run(stage, cfg, inputs, as_json)
 
 
@@ -234,8 +239,9 @@ def render(
 
 
 @app.command()
-@with_config_flags(stage_config("ppo"),
-                   skip=("device", "env", "state", "views", "res", "single_shape"))  # fmt: skip
+@with_config_flags(
+    stage_config("ppo"), skip=("device", "env", "state", "views", "res", "single_shape")
+)
 def ppo(
     encoder: Annotated[
         str | None,
@@ -278,8 +284,12 @@ def ppo(
         derived = observation_of(data["params"])
     elif encoder is not None:
         raise ConfigError("give either --encoder or --state, not both")
-    flags = {**overrides, "state": state_kind, "device": device,
-             "single_shape": True if single_shape else None}  # fmt: skip
+    flags = {
+        **overrides,
+        "state": state_kind,
+        "device": device,
+        "single_shape": True if single_shape else None,
+    }
     _run(stage, _config(stage, preset, env, flags, derived, show_config), inputs, as_json)
 
 
@@ -292,14 +302,17 @@ def _frozen_encoder(
     if ref is not None:
         a = store.get(ref)
         if a.stage not in ("freeze", "pretrain"):
-            raise StoreError(f"--encoder {ref} is a {a.stage} artifact; expected a freeze or "
-                             "pretrain one")  # fmt: skip
+            raise StoreError(
+                f"--encoder {ref} is a {a.stage} artifact; expected a freeze or pretrain one"
+            )
     else:
         where = (lambda a: a.manifest.get("env") == env) if env else None
         found = [x for x in (store.newest("freeze", where), store.newest("pretrain", where)) if x]
         if not found:
-            raise StoreError(f"no freeze or pretrain artifact{f' for env {env!r}' if env else ''} "
-                             f"in {store.root}: run `nerfrl pretrain`")  # fmt: skip
+            raise StoreError(
+                f"no freeze or pretrain artifact{f' for env {env!r}' if env else ''} "
+                f"in {store.root}: run `nerfrl pretrain`"
+            )
         a = max(found, key=lambda x: (x.path / "manifest.json").stat().st_mtime)
         _say(f"using {a.stage} {a.short} (newest{' for ' + env if env else ''}) as --encoder")
     if a.stage == "pretrain" and not dry:
@@ -391,9 +404,7 @@ def run_experiment(
         out.print(table)
 
 
-def _execute(
-    plan: Any, store: Store, jobs: int, executor: str, address: str | None
-) -> None:
+def _execute(plan: Any, store: Store, jobs: int, executor: str, address: str | None) -> None:
     """Run the plan with a bar of the whole plan and one line per running job: live on a
     terminal, and in a log every STATUS_SECONDS (so a log never goes a minute without a line)."""
     import time
@@ -403,8 +414,12 @@ def _execute(
     from nerfrl import experiment
     from nerfrl.progress import progress_bar
 
-    columns = (TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(),
-               TimeElapsedColumn())  # fmt: skip
+    columns = (
+        TextColumn("{task.description}"),
+        BarColumn(),
+        MofNCompleteColumn(),
+        TimeElapsedColumn(),
+    )
     with progress_bar(*columns, disable=state.quiet) as bar:
         task = bar.add_task(plan.experiment.name, total=len(plan.nodes))
         shown: dict[str, Any] = {}
@@ -415,8 +430,11 @@ def _execute(
             if node.id in shown:
                 bar.remove_task(shown.pop(node.id))
             if not reused and not state.quiet:
-                bar.console.print(f"done {node.stage} {node.label} ({node.id[:12]})",
-                                  highlight=False, markup=False)  # fmt: skip
+                bar.console.print(
+                    f"done {node.stage} {node.label} ({node.id[:12]})",
+                    highlight=False,
+                    markup=False,
+                )
 
         def on_status(running: list[experiment.Job]) -> None:
             for job in running:
@@ -428,12 +446,22 @@ def _execute(
             if bar.plain and now - last_log[0] >= experiment.STATUS_SECONDS - 1:
                 last_log[0] = now
                 for job in running:
-                    bar.console.print(f"running {job.node.stage} {job.node.label} "
-                                      f"({job.minutes:.1f} min): {job.last or 'starting'}",
-                                      highlight=False, markup=False)  # fmt: skip
+                    bar.console.print(
+                        f"running {job.node.stage} {job.node.label} "
+                        f"({job.minutes:.1f} min): {job.last or 'starting'}",
+                        highlight=False,
+                        markup=False,
+                    )
 
-        experiment.execute(plan, store, jobs=jobs, executor=executor, address=address,
-                           on_done=on_done, on_status=on_status)  # fmt: skip
+        experiment.execute(
+            plan,
+            store,
+            jobs=jobs,
+            executor=executor,
+            address=address,
+            on_done=on_done,
+            on_status=on_status,
+        )
 
 
 # ---- store commands ---------------------------------------------------------------------------

@@ -25,9 +25,14 @@ def _name(cfg: Any) -> str:
     return type(cfg).__module__.rsplit(".", 1)[-1]
 
 
-def check_fields(cfg: Any, *, positive: Iterable[str] = (), nonnegative: Iterable[str] = (),
-                 fraction: Iterable[str] = (), choices: Mapping[str, Iterable[Any]] | None = None,
-                 ) -> None:  # fmt: skip
+def check_fields(
+    cfg: Any,
+    *,
+    positive: Iterable[str] = (),
+    nonnegative: Iterable[str] = (),
+    fraction: Iterable[str] = (),
+    choices: Mapping[str, Iterable[Any]] | None = None,
+) -> None:
     """Raise ConfigError naming the first field out of its range and the valid range:
     `positive` (> 0; every element of a tuple), `nonnegative` (>= 0), `fraction` (in [0, 1]),
     `choices` (one of the listed values); a `checkpoint` is best, last or a number."""
@@ -65,17 +70,22 @@ def check_device(device: str, where: str = "device") -> None:
     """auto, cpu, cuda or cuda:N, and CUDA only where this machine has it."""
     kind, _, index = device.partition(":")
     if kind not in DEVICES or (index and (kind != "cuda" or not index.isdigit())):
-        raise ConfigError(f"{where}: device = {device!r} is invalid; "
-                          "valid: auto, cpu, cuda, cuda:N")
+        raise ConfigError(
+            f"{where}: device = {device!r} is invalid; valid: auto, cpu, cuda, cuda:N"
+        )
     if kind == "cuda":
         import torch
 
         if not torch.cuda.is_available():
-            raise ConfigError(f"{where}: device = {device!r}, but this machine has no CUDA "
-                              "device; valid here: auto, cpu")  # fmt: skip
+            raise ConfigError(
+                f"{where}: device = {device!r}, but this machine has no CUDA "
+                "device; valid here: auto, cpu"
+            )
         if index and int(index) >= torch.cuda.device_count():
-            raise ConfigError(f"{where}: device = {device!r}: this machine has "
-                              f"{torch.cuda.device_count()} CUDA devices")  # fmt: skip
+            raise ConfigError(
+                f"{where}: device = {device!r}: this machine has "
+                f"{torch.cuda.device_count()} CUDA devices"
+            )
 
 
 def parse_res(text: str) -> int | tuple[int, int]:
@@ -95,4 +105,3 @@ def as_res(value: Any) -> int | tuple[int, int]:
         h, w = (int(v) for v in value)
         return h if h == w else (h, w)
     return int(value)
-

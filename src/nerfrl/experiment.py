@@ -27,10 +27,15 @@ from nerfrl.store import Artifact, Store, artifact_id
 
 STAGE_SECTIONS = ("collect", "pretrain", "freeze", "render", "ppo", "eval")
 TOP_KEYS: dict[str, Any] = {
-    "name": str, "envs": tuple[str, ...], "methods": tuple[str, ...], "seeds": tuple[int, ...],
-    "preset": str, "checkpoints": tuple[str | int, ...], "mask_perturb": tuple[str, ...],
+    "name": str,
+    "envs": tuple[str, ...],
+    "methods": tuple[str, ...],
+    "seeds": tuple[int, ...],
+    "preset": str,
+    "checkpoints": tuple[str | int, ...],
+    "mask_perturb": tuple[str, ...],
     "note": str,
-}  # fmt: skip
+}
 """The experiment file's top-level keys and the type of each."""
 PER_METHOD = ("pretrain", "freeze", "render", "ppo")  # stages whose nodes belong to one method
 
@@ -95,8 +100,7 @@ class Experiment:
                 raise ConfigError(f"methods: unknown method {m!r}; valid: {', '.join(METHODS)}")
         presets = stages.load(STAGE_SECTIONS[0]).presets  # every stage has the same names
         if exp.preset not in presets:
-            raise ConfigError(f"preset: unknown preset {exp.preset!r}; valid: "
-                              f"{', '.join(presets)}")  # fmt: skip
+            raise ConfigError(f"preset: unknown preset {exp.preset!r}; valid: {', '.join(presets)}")
         for stage, section in exp.overrides.items():
             for key, value in section.items():
                 if isinstance(value, dict) and (key not in exp.methods or stage not in PER_METHOD):
@@ -164,12 +168,12 @@ def expand(exp: Experiment) -> Plan:
     ) -> Node:
         s = stages.load(stage)
         table = exp.overrides.get(stage, {})
-        layers = [(f"file [{stage}]", {k: v for k, v in table.items()
-                                         if not isinstance(v, dict)})]  # fmt: skip
+        layers = [(f"file [{stage}]", {k: v for k, v in table.items() if not isinstance(v, dict)})]
         if method and method in table:
             layers.append((f"file [{stage}.{method}]", table[method]))
-        resolved = s.resolve(exp.preset, env, [*layers, ("encoder's data", derived or {}),
-                                               ("plan", params)])  # fmt: skip
+        resolved = s.resolve(
+            exp.preset, env, [*layers, ("encoder's data", derived or {}), ("plan", params)]
+        )
         cfg = resolved.cfg
         if stage == "collect":  # the plan shows what a dataset costs
             h, w = cfg.size
@@ -189,14 +193,27 @@ def expand(exp: Experiment) -> Plan:
             for m in learned:
                 encoder, decoder = METHODS[m].encoder, METHODS[m].decoder
                 # env: the preset's per-env entries, as `nerfrl pretrain` applies them
-                pre = add("pretrain", f"{env} {m}", {"data": data}, env=env, method=m,
-                          encoder=encoder, decoder=decoder)  # fmt: skip
+                pre = add(
+                    "pretrain",
+                    f"{env} {m}",
+                    {"data": data},
+                    env=env,
+                    method=m,
+                    encoder=encoder,
+                    decoder=decoder,
+                )
                 for ckpt in exp.checkpoints:
-                    frz = add("freeze", f"{env} {m} @{ckpt}", {"pretrain": pre}, method=m,
-                              checkpoint=ckpt)  # fmt: skip
+                    frz = add(
+                        "freeze", f"{env} {m} @{ckpt}", {"pretrain": pre}, method=m, checkpoint=ckpt
+                    )
                     if "render" in exp.overrides and str(decoder).endswith("-nerf"):
-                        add("render", f"{env} {m} @{ckpt} render", {"pretrain": pre}, method=m,
-                            checkpoint=ckpt)  # fmt: skip
+                        add(
+                            "render",
+                            f"{env} {m} @{ckpt} render",
+                            {"pretrain": pre},
+                            method=m,
+                            checkpoint=ckpt,
+                        )
                     for seed in exp.seeds:
                         runs.append(
                             add(
@@ -268,13 +285,18 @@ class Job:
         return (time.monotonic() - self.started) / 60
 
 
-def _run_subprocess(job: Job, store_root: str, stage: str, params: dict, runtime: dict,
-                    inputs: dict) -> str:  # fmt: skip
+def _run_subprocess(
+    job: Job, store_root: str, stage: str, params: dict, runtime: dict, inputs: dict
+) -> str:
     """One node in a fresh interpreter (stages may start pools of their own); its stderr lines
     (progress, reports) are kept in `job.last` for the plan's status lines."""
     payload = json.dumps([store_root, stage, params, runtime, inputs])
-    proc = subprocess.Popen([sys.executable, "-m", "nerfrl.experiment", payload],
-                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)  # fmt: skip
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "nerfrl.experiment", payload],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
     assert proc.stderr is not None and proc.stdout is not None
     for line in proc.stderr:
         if line.strip():
@@ -400,12 +422,18 @@ def summary_rows(plan: Plan, store: Store) -> list[dict[str, Any]]:
         label = n.label.rsplit(" seed ", 1)[0]
         env, method = label.split(" ", 1)
         groups.setdefault((env, method), []).append(
-            (float(metrics.get("final_success", 0.0)), int(metrics.get("steps", n.cfg.steps))))
+            (float(metrics.get("final_success", 0.0)), int(metrics.get("steps", n.cfg.steps)))
+        )
     return [
-        {"env": e, "method": m, "seeds": len(v), "steps": min(st for _, st in v),
-         "final_success": sum(x for x, _ in v) / len(v)}
+        {
+            "env": e,
+            "method": m,
+            "seeds": len(v),
+            "steps": min(st for _, st in v),
+            "final_success": sum(x for x, _ in v) / len(v),
+        }
         for (e, m), v in sorted(groups.items())
-    ]  # fmt: skip
+    ]
 
 
 def plan_table(plan: Plan, store: Store) -> Any:
@@ -413,13 +441,19 @@ def plan_table(plan: Plan, store: Store) -> Any:
     from rich.table import Table
 
     done = plan.status(store)
-    table = Table(title=f"plan {plan.experiment.name}: {len(plan.nodes)} artifacts, "
-                        f"{sum(not v for v in done.values())} to run")  # fmt: skip
+    table = Table(
+        title=f"plan {plan.experiment.name}: {len(plan.nodes)} artifacts, "
+        f"{sum(not v for v in done.values())} to run"
+    )
     for col in ("stage", "id", "what", "status"):
         table.add_column(col)
     for n in plan.nodes:
-        table.add_row(n.stage, n.id[:12], n.label,
-                      "[green]reused[/green]" if done[n.id] else "[yellow]to run[/yellow]")
+        table.add_row(
+            n.stage,
+            n.id[:12],
+            n.label,
+            "[green]reused[/green]" if done[n.id] else "[yellow]to run[/yellow]",
+        )
     return table
 
 
@@ -433,19 +467,31 @@ def result_tables(plan: Plan, store: Store) -> list[Any]:
     for col in ("env", "method", "seeds", "at step", "final success"):
         summary.add_column(col)
     for row in summary_rows(plan, store):
-        summary.add_row(row["env"], row["method"], str(row["seeds"]), f"{row['steps']:,}",
-                        f"{row['final_success']:.2f}")  # fmt: skip
+        summary.add_row(
+            row["env"],
+            row["method"],
+            str(row["seeds"]),
+            f"{row['steps']:,}",
+            f"{row['final_success']:.2f}",
+        )
     shown: list[Any] = [summary]
     encoders = encoder_rows(plan, store)
     if encoders:
         learned = Table(title=f"{name}: what the encoders learned (held-out episodes)")
-        for col in ("encoder", "steps", "PSNR - mean image (untrained)",
-                    "MLP probe R^2 (untrained)"):  # fmt: skip
+        for col in (
+            "encoder",
+            "steps",
+            "PSNR - mean image (untrained)",
+            "MLP probe R^2 (untrained)",
+        ):
             learned.add_column(col)
         for r in encoders:
-            learned.add_row(r["encoder"], str(r["steps"]),
-                            f"{r['psnr_gain']:+.1f} dB ({r['untrained_psnr_gain']:+.1f})",
-                            f"{r['mlp_r2']:.2f} ({r['untrained_mlp_r2']:.2f})")  # fmt: skip
+            learned.add_row(
+                r["encoder"],
+                str(r["steps"]),
+                f"{r['psnr_gain']:+.1f} dB ({r['untrained_psnr_gain']:+.1f})",
+                f"{r['mlp_r2']:.2f} ({r['untrained_mlp_r2']:.2f})",
+            )
         shown.append(learned)
         shown += [f"{r['encoder']}: " + ", ".join(str(p) for p in r["figures"]) for r in encoders]
     geometry = geometry_rows(plan, store)
@@ -455,9 +501,12 @@ def result_tables(plan: Plan, store: Store) -> list[Any]:
         for col in ("encoder", "epoch", *(f"IoU {o}" for o in objects), "Chamfer mean (mm)"):
             shapes.add_column(col)
         for r in geometry:
-            shapes.add_row(r["render"].removesuffix(" render"), str(r["epoch"]),
-                           *(f"{r[f'iou_{o}']:.2f}" for o in objects),
-                           f"{r['chamfer_mm_mean']:.1f}")  # fmt: skip
+            shapes.add_row(
+                r["render"].removesuffix(" render"),
+                str(r["epoch"]),
+                *(f"{r[f'iou_{o}']:.2f}" for o in objects),
+                f"{r['chamfer_mm_mean']:.1f}",
+            )
         shown.append(shapes)
     for env, node in plan.compares.items():
         a = store.find("compare", node.id)
@@ -473,22 +522,31 @@ def encoder_rows(plan: Plan, store: Store) -> list[dict[str, Any]]:
     rows = []
     for n, a, m in _built(plan, store, "pretrain"):
         grids = sorted((a.path / "grids").glob("*.png"))
-        rows.append({
-            "encoder": n.label, "steps": m.get("steps", 0),
-            "psnr_gain": m.get("psnr_region_gain", float("nan")),
-            "untrained_psnr_gain": m.get("untrained_psnr_region_gain", float("nan")),
-            "mlp_r2": m.get("mlp_r2_mean", float("nan")),
-            "untrained_mlp_r2": m.get("untrained_mlp_r2_mean", float("nan")),
-            "figures": [p for p in (a.path / "quality.png", *grids[-1:]) if p.exists()],
-        })  # fmt: skip
+        rows.append(
+            {
+                "encoder": n.label,
+                "steps": m.get("steps", 0),
+                "psnr_gain": m.get("psnr_region_gain", float("nan")),
+                "untrained_psnr_gain": m.get("untrained_psnr_region_gain", float("nan")),
+                "mlp_r2": m.get("mlp_r2_mean", float("nan")),
+                "untrained_mlp_r2": m.get("untrained_mlp_r2_mean", float("nan")),
+                "figures": [p for p in (a.path / "quality.png", *grids[-1:]) if p.exists()],
+            }
+        )
     return rows
 
 
 def geometry_rows(plan: Plan, store: Store) -> list[dict[str, Any]]:
     """Per built render node with --geometry: its checkpoint's epoch and per-object accuracy."""
-    return [{"render": n.label, "epoch": m["epoch"],
-             **{k: m[k] for k in m if k.startswith(("iou_", "chamfer_mm_"))}}
-            for n, _, m in _built(plan, store, "render") if "iou_mean" in m]  # fmt: skip
+    return [
+        {
+            "render": n.label,
+            "epoch": m["epoch"],
+            **{k: m[k] for k in m if k.startswith(("iou_", "chamfer_mm_"))},
+        }
+        for n, _, m in _built(plan, store, "render")
+        if "iou_mean" in m
+    ]
 
 
 def _main(argv: list[str]) -> int:

@@ -36,9 +36,13 @@ def field_docs(config: type) -> dict[str, str]:
     body = ast.parse(inspect.cleandoc("\n" + source)).body[0]
     assert isinstance(body, ast.ClassDef)
     for field, after in zip(body.body, body.body[1:], strict=False):
-        if (isinstance(field, ast.AnnAssign) and isinstance(field.target, ast.Name)
-                and isinstance(after, ast.Expr) and isinstance(after.value, ast.Constant)
-                and isinstance(after.value.value, str)):  # fmt: skip
+        if (
+            isinstance(field, ast.AnnAssign)
+            and isinstance(field.target, ast.Name)
+            and isinstance(after, ast.Expr)
+            and isinstance(after.value, ast.Constant)
+            and isinstance(after.value.value, str)
+        ):
             text = " ".join(after.value.value.split())
             docs.setdefault(field.target.id, text.split(". ")[0].rstrip("."))
     return docs
@@ -69,20 +73,31 @@ def with_config_flags(config: type, skip: tuple[str, ...] = ()) -> Callable[...,
             tp = _option_type(hints[f.name])
             help_ = f"{docs.get(f.name, f.name)} (config default: {f.default}; presets may set it)"
             option = typer.Option(help=help_, show_default=False)
-            extra.append(inspect.Parameter(f.name, inspect.Parameter.KEYWORD_ONLY, default=None,
-                                           annotation=Annotated[tp, option]))  # fmt: skip
+            extra.append(
+                inspect.Parameter(
+                    f.name,
+                    inspect.Parameter.KEYWORD_ONLY,
+                    default=None,
+                    annotation=Annotated[tp, option],
+                )
+            )
         names = {p.name for p in extra}
 
         @functools.wraps(fn)
         def command(**kwargs: Any) -> Any:
-            overrides = {k: tuple(v) if isinstance(v, list) else v
-                         for k, v in kwargs.items() if k in names}  # fmt: skip
+            overrides = {
+                k: tuple(v) if isinstance(v, list) else v for k, v in kwargs.items() if k in names
+            }
             return fn(**{k: v for k, v in kwargs.items() if k not in names}, **overrides)
 
         hint_of = get_type_hints(fn, include_extras=True)
         params = [p.replace(annotation=hint_of.get(p.name, p.annotation)) for p in own]
-        kw_first = [p.replace(kind=p.KEYWORD_ONLY) if p.kind is p.POSITIONAL_OR_KEYWORD and
-                    p.default is not p.empty else p for p in params]  # fmt: skip
+        kw_first = [
+            p.replace(kind=p.KEYWORD_ONLY)
+            if p.kind is p.POSITIONAL_OR_KEYWORD and p.default is not p.empty
+            else p
+            for p in params
+        ]
         command.__signature__ = sig.replace(parameters=[*kw_first, *extra])  # type: ignore[attr-defined]
         command.__annotations__ = {p.name: p.annotation for p in [*kw_first, *extra]}
         del command.__wrapped__

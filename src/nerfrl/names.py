@@ -10,6 +10,10 @@ from typing import Any
 
 ENV_NAMES: tuple[str, ...] = ("mug", "push", "door", "door-parts")
 """== nerfrl.envs.ENVS keys (a test holds them equal)."""
+ENV_REVISIONS: dict[str, int] = {"mug": 1}
+"""Bumped when an environment's samples change (dynamics, keypoints, rendering): it enters the
+id of every artifact whose config names that env (collect, ppo), hence of all built on them.
+mug 1: keypoint 1 is the handle opening's centre (was the top centre)."""
 LOADERS: tuple[str, ...] = ("auto", "memory", "stream")
 """How a dataset is read for training (models.data.load)."""
 CONDITIONS: tuple[str, ...] = ("input", "every", "film")

@@ -12,9 +12,23 @@ from nerfrl.names import METHODS
 
 PAPER_COLOURS: dict[str, tuple[int, int, int]] = {m.label: m.colour for m in METHODS.values()}
 """Method label -> RGB of the paper's legends (nerfrl.names.METHODS)."""
-_SPARE = [(227, 119, 194), (140, 86, 75), (188, 189, 34), (23, 190, 207), (31, 119, 180),
-          (255, 127, 14), (174, 199, 232), (255, 152, 150), (197, 176, 213), (199, 199, 199),
-          (219, 219, 141), (158, 218, 229), (57, 59, 121), (140, 162, 82), (189, 158, 57)]
+_SPARE = [
+    (227, 119, 194),
+    (140, 86, 75),
+    (188, 189, 34),
+    (23, 190, 207),
+    (31, 119, 180),
+    (255, 127, 14),
+    (174, 199, 232),
+    (255, 152, 150),
+    (197, 176, 213),
+    (199, 199, 199),
+    (219, 219, 141),
+    (158, 218, 229),
+    (57, 59, 121),
+    (140, 162, 82),
+    (189, 158, 57),
+]
 """Colours of the variants one figure holds beside the paper's methods (widths, untrained)."""
 
 
@@ -31,8 +45,10 @@ def colours(methods: Sequence[str]) -> list[tuple[float, float, float]]:
         if rgb not in paper and variants:
             paper[min(variants, key=lambda i: len(names[i]))] = rgb
     spare = iter([c for c in _SPARE if c not in paper])
-    rgbs = [rgb if rgb is not None else next(spare, _SPARE[i % len(_SPARE)])
-            for i, rgb in enumerate(paper)]
+    rgbs = [
+        rgb if rgb is not None else next(spare, _SPARE[i % len(_SPARE)])
+        for i, rgb in enumerate(paper)
+    ]
     return [(r / 255, g / 255, b / 255) for r, g, b in rgbs]
 
 
@@ -69,8 +85,9 @@ def _pyplot():
     return plt
 
 
-def plot_run(steps: Sequence[int], success: Sequence[float], returns: Sequence[float],
-             path: Path, title: str) -> Path:
+def plot_run(
+    steps: Sequence[int], success: Sequence[float], returns: Sequence[float], path: Path, title: str
+) -> Path:
     """One run's learning curve: success rate and mean return against environment steps."""
     plt = _pyplot()
     fig, (a, b) = plt.subplots(1, 2, figsize=(8, 3), constrained_layout=True)
@@ -84,19 +101,30 @@ def plot_run(steps: Sequence[int], success: Sequence[float], returns: Sequence[f
     return path
 
 
-def plot_methods(curves: Sequence[MethodCurve], stem: Path, title: str,
-                 confidence: float = 0.68) -> list[Path]:
+def plot_methods(
+    curves: Sequence[MethodCurve], stem: Path, title: str, confidence: float = 0.68
+) -> list[Path]:
     """Mean success vs steps with a shaded band per method, written as PNG, SVG and PDF."""
     plt = _pyplot()
     crowded = len(curves) > 6  # the legend goes beside the axes, not over the curves
     fig, ax = plt.subplots(figsize=(10 if crowded else 6, 4), constrained_layout=True)
     for c, col in zip(curves, colours([c.method for c in curves]), strict=True):
-        ax.plot(c.steps, c.mean, color=col, ls=linestyle(c.method), lw=1.8,
-                label=f"{c.method} (n={c.runs})")
+        ax.plot(
+            c.steps,
+            c.mean,
+            color=col,
+            ls=linestyle(c.method),
+            lw=1.8,
+            label=f"{c.method} (n={c.runs})",
+        )
         ax.fill_between(c.steps, c.low, c.high, color=col, alpha=0.25, lw=0)
     ax.set(xlabel="environment steps", ylabel="success rate", ylim=(-0.02, 1.02), title=title)
-    ax.legend(fontsize=8, title=f"mean, {round(confidence * 100)}% CI", title_fontsize=8,
-              **({"loc": "upper left", "bbox_to_anchor": (1.01, 1.0)} if crowded else {}))
+    ax.legend(
+        fontsize=8,
+        title=f"mean, {round(confidence * 100)}% CI",
+        title_fontsize=8,
+        **({"loc": "upper left", "bbox_to_anchor": (1.01, 1.0)} if crowded else {}),
+    )
     ax.grid(alpha=0.3)
     paths = [stem.with_suffix(s) for s in (".png", ".svg", ".pdf")]
     for p in paths:

@@ -32,6 +32,7 @@ from pathlib import Path
 from typing import Any
 
 from nerfrl.errors import UserError
+from nerfrl.names import ENV_REVISIONS
 
 STORE_ENV = "NERFRL_STORE"
 DEFAULT_ROOT = Path("artifacts")
@@ -52,8 +53,11 @@ def canonical_json(obj: Any) -> str:
 def artifact_id(
     stage: str, version: int, params: Mapping[str, Any], inputs: Mapping[str, str]
 ) -> str:
-    """sha256 hex of the stage, its code version, its parameters and its inputs' ids."""
+    """sha256 hex of the stage, its code version, its parameters and its inputs' ids (and the
+    revision of the environment a `env` parameter names, where it has one)."""
     key = {"stage": stage, "version": version, "params": dict(params), "inputs": dict(inputs)}
+    if revision := ENV_REVISIONS.get(params.get("env")):  # type: ignore[arg-type]
+        key["env_revision"] = revision
     return hashlib.sha256(canonical_json(key).encode()).hexdigest()
 
 
@@ -214,8 +218,10 @@ class Store:
         for slot, id in artifact.manifest.get("inputs", {}).items():
             up = self.find_id(id)
             if up is None:
-                raise StoreError(f"{artifact.stage}/{artifact.short} descends from {slot} "
-                                 f"{id[:12]}, which is not in store {self.root}")  # fmt: skip
+                raise StoreError(
+                    f"{artifact.stage}/{artifact.short} descends from {slot} "
+                    f"{id[:12]}, which is not in store {self.root}"
+                )
             out[slot] = up
             out.update({f"{slot}.{k}": a for k, a in self.lineage(up).items()})
         return out

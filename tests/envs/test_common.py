@@ -16,8 +16,9 @@ NAMES = sorted(ENVS)
 
 def _project(cameras: np.ndarray, pts: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """(col,row) [V,N,2] and depth [V,N] of world points [N,3] under cameras [V,3,4]."""
-    u = np.einsum("vij,nj->vni", cameras.astype(np.float64),
-                  np.concatenate([pts, np.ones((len(pts), 1))], 1))
+    u = np.einsum(
+        "vij,nj->vni", cameras.astype(np.float64), np.concatenate([pts, np.ones((len(pts), 1))], 1)
+    )
     return u[..., :2] / u[..., 2:], u[..., 2]
 
 
@@ -26,8 +27,11 @@ def test_registry_matches_contract() -> None:
 
     assert sorted(ENV_NAMES) == NAMES == ["door", "door-parts", "mug", "push"]
     assert {n: ENVS[n].objects for n in NAMES} == {
-        "door": ("door", "pusher"), "door-parts": ("door", "handle", "pusher"),
-        "mug": ("mug", "hook"), "push": ("box", "pusher")}
+        "door": ("door", "pusher"),
+        "door-parts": ("door", "handle", "pusher"),
+        "mug": ("mug", "hook"),
+        "push": ("box", "pusher"),
+    }
     for name, gid in GYM_IDS.items():
         env = gym.make(gid, res=16)
         assert isinstance(env.unwrapped, ENVS[name])
@@ -160,7 +164,8 @@ def test_single_shape_keeps_shape(name: str) -> None:
     assert all(np.array_equal(shapes[0], s) for s in shapes)
     assert not np.allclose(states[0], states[1])
     multi = make(name, res=16)
-    assert not np.allclose(multi.reset(seed=0)[1]["shape_params"],
-                           multi.reset(seed=1)[1]["shape_params"])
+    assert not np.allclose(
+        multi.reset(seed=0)[1]["shape_params"], multi.reset(seed=1)[1]["shape_params"]
+    )
     env.close()
     multi.close()

@@ -69,7 +69,10 @@ def test_door_parts_splits_the_door_mask_into_panel_and_handle() -> None:
     assert parts.opening > 0.02  # the push moved the door, and the handle with it
     targets = parts.probe_targets(b["state"][None], b["keypoints"][None])
     assert {k: sorted(v) for k, v in targets.items()} == {
-        "door": ["opening"], "handle": ["x", "y", "z"], "pusher": ["x", "y", "z"]}
+        "door": ["opening"],
+        "handle": ["x", "y", "z"],
+        "pusher": ["x", "y", "z"],
+    }
 
 
 def test_the_box_holds_every_object_and_ends_just_behind_the_panel() -> None:

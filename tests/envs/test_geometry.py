@@ -87,11 +87,14 @@ def test_meshes_follow_the_state() -> None:
     before = object_geometry(env)
     env.set_config(0.1, np.array([0.05, -0.2, 0.1]))
     after = object_geometry(env)
-    np.testing.assert_allclose(after["door"].mesh.vertices - before["door"].mesh.vertices,
-                               np.tile([0.1, 0.0, 0.0], (len(before["door"].mesh.vertices), 1)),
-                               atol=1e-9)
-    np.testing.assert_allclose(after["pusher"].mesh.centroid - before["pusher"].mesh.centroid,
-                               [0.05, 0.0, 0.0], atol=1e-9)
+    np.testing.assert_allclose(
+        after["door"].mesh.vertices - before["door"].mesh.vertices,
+        np.tile([0.1, 0.0, 0.0], (len(before["door"].mesh.vertices), 1)),
+        atol=1e-9,
+    )
+    np.testing.assert_allclose(
+        after["pusher"].mesh.centroid - before["pusher"].mesh.centroid, [0.05, 0.0, 0.0], atol=1e-9
+    )
     env.close()
 
 
@@ -121,11 +124,14 @@ def test_primitives_match_their_solids() -> None:
     assert rendered(model).tolist() == [True] * 7 + [False, False]
     with pytest.raises(ValueError, match="PLANE"):
         part_of(model, data, 0)
-    volumes = {"box": 8 * 0.03 * 0.05 * 0.02, "sphere": 4 / 3 * np.pi * 0.04**3,
-               "ellipsoid": 4 / 3 * np.pi * 0.03 * 0.05 * 0.02,
-               "cylinder": np.pi * 0.03**2 * 0.1,
-               "capsule": np.pi * 0.02**2 * 0.08 + 4 / 3 * np.pi * 0.02**3,
-               "mesh": 0.1**3 / 6}  # fmt: skip
+    volumes = {
+        "box": 8 * 0.03 * 0.05 * 0.02,
+        "sphere": 4 / 3 * np.pi * 0.04**3,
+        "ellipsoid": 4 / 3 * np.pi * 0.03 * 0.05 * 0.02,
+        "cylinder": np.pi * 0.03**2 * 0.1,
+        "capsule": np.pi * 0.02**2 * 0.08 + 4 / 3 * np.pi * 0.02**3,
+        "mesh": 0.1**3 / 6,
+    }
     rng = np.random.default_rng(0)
     for g in range(1, 7):
         part = part_of(model, data, g)
@@ -158,5 +164,6 @@ def test_surface_points_cover_only_the_union() -> None:
     assert len(pts) / 30000 == pytest.approx(8 / 12, abs=0.02)
     inner = (pts > [0.51, 0.01, 0.01]) & (pts < 0.99)
     assert not inner.all(1).any()
-    assert solid.contains(np.array([[0.75, 0.5, 0.5], [1.4, 0.5, 0.5], [1.6, 0.5, 0.5]])).tolist() \
-        == [True, True, False]
+    assert solid.contains(
+        np.array([[0.75, 0.5, 0.5], [1.4, 0.5, 0.5], [1.6, 0.5, 0.5]])
+    ).tolist() == [True, True, False]

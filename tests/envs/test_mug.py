@@ -51,8 +51,10 @@ def test_moves_into_the_hook_are_reverted() -> None:
 def test_keypoints() -> None:
     env = _env()
     kp = env._keypoints()
-    h, r, reach = env.shape_params[:3]
+    r, reach = env.shape_params[1:3]
     np.testing.assert_allclose(kp[0], env._state())
-    np.testing.assert_allclose(kp[1] - kp[0], [0.0, 0.0, h / 2])
+    # the opening's centre lies between the wall (x = r) and the handle's outer bar
+    assert r < kp[1, 0] - kp[0, 0] < r + reach
+    np.testing.assert_allclose(kp[1], env.mug_pos + env.opening_offset())
     assert np.isclose(kp[2, 0] - kp[0, 0], r + reach)
     np.testing.assert_allclose(kp[3], env.pole()[1])

@@ -19,9 +19,17 @@ def _env(colour: float, box=(0.0, 0.0), pusher=(0.0, 0.15)):
     return env
 
 
-@pytest.mark.parametrize(("colour", "x", "success"), [
-    (YELLOW, -0.2, True), (YELLOW, 0.2, False), (BLUE, 0.2, True), (BLUE, -0.2, False),
-    (YELLOW, -REGION_X + 0.01, False), (BLUE, 0.0, False)])
+@pytest.mark.parametrize(
+    ("colour", "x", "success"),
+    [
+        (YELLOW, -0.2, True),
+        (YELLOW, 0.2, False),
+        (BLUE, 0.2, True),
+        (BLUE, -0.2, False),
+        (YELLOW, -REGION_X + 0.01, False),
+        (BLUE, 0.0, False),
+    ],
+)
 def test_region_reward(colour: float, x: float, success: bool) -> None:
     env = _env(colour, box=(x, 0.0))
     _, reward, terminated, truncated, info = env.step(np.zeros(2, np.float32))

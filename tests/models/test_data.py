@@ -17,7 +17,7 @@ from nerfrl.models.data import (
     load,
     prefetch,
     read_spec,
-    to_batch,  # fmt: skip
+    to_batch,
     write_synthetic,
 )
 from nerfrl.models.train import train
@@ -71,8 +71,14 @@ def test_streamed_arrays_index_like_the_arrays_in_memory(chunked: Path) -> None:
     for name in ("images", "masks", "perturbed_images", "perturbed_masks"):
         a, b = getattr(mem, name), getattr(st, name)
         assert b.shape == a.shape and len(b) == len(a)
-        for key in (3, -1, slice(2, 9), np.array([9, 0, 4, 4, 1]), (slice(0, 6), slice(0, 1)),
-                    (np.array([7, 2]), 1)):  # fmt: skip
+        for key in (
+            3,
+            -1,
+            slice(2, 9),
+            np.array([9, 0, 4, 4, 1]),
+            (slice(0, 6), slice(0, 1)),
+            (np.array([7, 2]), 1),
+        ):
             assert np.array_equal(b[key], a[key]), (name, key)
 
 
@@ -119,8 +125,15 @@ def test_prefetch_keeps_the_order_and_hands_errors_on() -> None:
 def test_streamed_training_gives_the_same_encoder(
     chunked: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]
 ) -> None:
-    cfg = tiny(encoder="image", decoder="comp-nerf", epochs=1, batch=3, val_samples=2,
-               checkpoints=(1,), device="cpu")  # fmt: skip
+    cfg = tiny(
+        encoder="image",
+        decoder="comp-nerf",
+        epochs=1,
+        batch=3,
+        val_samples=2,
+        checkpoints=(1,),
+        device="cpu",
+    )
     runs = {}
     for how in ("memory", "stream"):
         ds = replace(load(chunked, how, cache_mb=0.02), state=None)  # no probes: faster

@@ -82,8 +82,9 @@ def test_each_capability_flag_promises_its_method(dataset: Dataset, name: str) -
 
 @pytest.mark.parametrize("field", ["mlp", "triplane"])
 def test_every_field_starts_from_the_density_and_colour_its_biases_set(field: str) -> None:
-    cfg = nerf_config(field=field, plane_res=8, plane_channels=4, width=16, depth=2,
-                      sigma_bias=0.5, rgb_bias=-1.0)  # fmt: skip
+    cfg = nerf_config(
+        field=field, plane_res=8, plane_channels=4, width=16, depth=2, sigma_bias=0.5, rgb_bias=-1.0
+    )
     f = FIELD_CLASSES[field](8, cfg)
     head = f.out if field == "mlp" else f.mlp[-1]
     with torch.no_grad():
@@ -97,11 +98,21 @@ def test_decoder_weights_keep_the_names_older_checkpoints_hold(dataset: Dataset)
     """Checkpoints name each field's layers; a refactor that renamed them would stop older
     artifacts from loading."""
     keys = {}
-    for name, kw in {"mlp": {}, "triplane": {"field": "triplane", "plane_res": 8},
-                     "posed": {"pose": True}}.items():  # fmt: skip
+    for name, kw in {
+        "mlp": {},
+        "triplane": {"field": "triplane", "plane_res": 8},
+        "posed": {"pose": True},
+    }.items():
         keys[name] = set(decoder(dataset, **kw).state_dict())
-    assert {"lo", "hi", "field.inp.weight", "field.lat.weight", "field.out.weight",
-            "field.out.bias", "field.hidden.0.weight"} <= keys["mlp"]  # fmt: skip
+    assert {
+        "lo",
+        "hi",
+        "field.inp.weight",
+        "field.lat.weight",
+        "field.out.weight",
+        "field.out.bias",
+        "field.hidden.0.weight",
+    } <= keys["mlp"]
     assert {"field.start.weight", "field.mlp.4.weight", "field.mlp.4.bias"} <= keys["triplane"]
     assert {"field.head.weight", "field.aspect", "field.inner.out.weight"} <= keys["posed"]
 
@@ -137,8 +148,9 @@ def test_conv_autoencoder_does_not_collapse_to_the_black_image(dataset: Dataset)
         loss.backward()
         opt.step()
     with torch.no_grad():
-        pred = model.eval().decoder.reconstruct(model.encoder(b.images, b.masks, b.cameras),
-                                                b.cameras)  # fmt: skip
+        pred = model.eval().decoder.reconstruct(
+            model.encoder(b.images, b.masks, b.cameras), b.cameras
+        )
     assert pred.min() >= 0 and pred.max() <= 1  # clamped where it is evaluated
     region = loss_region(b.masks, 1)[..., None].expand_as(b.target)
     mse, black = ((pred - b.target)[region].pow(2).mean(), b.target[region].pow(2).mean())
@@ -155,8 +167,12 @@ def test_object_balance_gives_a_small_object_its_share_of_rays() -> None:
     counts = {}
     for balance in ("pixels", "objects"):
         torch.manual_seed(0)
-        dec = NerfDecoder(8, (32, 32), ws, nerf_config(rays=3000, samples=4, width=8, depth=1,
-                                                       dilate=1, balance=balance))  # fmt: skip
+        dec = NerfDecoder(
+            8,
+            (32, 32),
+            ws,
+            nerf_config(rays=3000, samples=4, width=8, depth=1, dilate=1, balance=balance),
+        )
         idx = dec.sample_pixels(masks, cam)[0]
         own = torch.nn.functional.max_pool2d(masks[:, 1:], 3, 1, 1).flatten()
         counts[balance] = float(own[idx].mean())
@@ -207,8 +223,9 @@ def test_film_conditioning_scales_and_shifts_every_layer() -> None:
     film = MlpField(8, nerf_config(width=16, depth=3, condition="film"))
     assert film.lat.out_features == 2 * 3 * 16  # a shift and a scale per layer
     every = MlpField(8, nerf_config(width=16, depth=3, condition="every"))
-    every.load_state_dict({k: v for k, v in film.state_dict().items() if k != "lat.weight"},
-                          strict=False)  # fmt: skip
+    every.load_state_dict(
+        {k: v for k, v in film.state_dict().items() if k != "lat.weight"}, strict=False
+    )
     x = torch.rand(1, 5, 3) * 2 - 1
     zero = torch.zeros(1, 1, 8)
     assert torch.allclose(film(x, zero)[0], every(x, zero)[0])  # z = 0: scale 1, shift 0
@@ -252,8 +269,12 @@ def test_detail_balances_draw_more_rays_on_a_small_part(balance: str) -> None:
     shares = {}
     for name in ("objects", balance):
         torch.manual_seed(0)
-        dec = NerfDecoder(8, (32, 32), ws, nerf_config(rays=4000, samples=4, width=8, depth=1,
-                                                       dilate=1, balance=name))  # fmt: skip
+        dec = NerfDecoder(
+            8,
+            (32, 32),
+            ws,
+            nerf_config(rays=4000, samples=4, width=8, depth=1, dilate=1, balance=name),
+        )
         idx = dec.sample_pixels(masks, cam, images)[0]
         shares[name] = float(part.flatten()[idx].float().mean())
     assert shares[balance] > 1.5 * shares["objects"]
@@ -267,8 +288,9 @@ def test_every_field_name_has_its_class() -> None:
 
 def test_triplane_field_shapes_planes_and_what_a_point_reads() -> None:
     torch.manual_seed(0)
-    field = TriplaneField(8, nerf_config(field="triplane", plane_res=16, plane_channels=4,
-                                         width=16))  # fmt: skip
+    field = TriplaneField(
+        8, nerf_config(field="triplane", plane_res=16, plane_channels=4, width=16)
+    )
     z = torch.randn(2, 3, 8)
     assert field.planes(z).shape == (6, 3, 4, 16, 16)
     x = torch.rand(2, 5, 3) * 2 - 1
@@ -288,8 +310,16 @@ def test_triplane_field_shapes_planes_and_what_a_point_reads() -> None:
 def test_triplane_decoder_fits_a_scene_from_a_free_latent(dataset: Dataset) -> None:
     torch.manual_seed(0)
     ws = [list(x) for x in dataset.spec.workspace]
-    cfg = nerf_config(field="triplane", plane_res=16, plane_channels=8, width=32, rays=64,
-                      samples=12, sigma_bias=0.0, rgb_bias=0.0)  # fmt: skip
+    cfg = nerf_config(
+        field="triplane",
+        plane_res=16,
+        plane_channels=8,
+        width=32,
+        rays=64,
+        samples=12,
+        sigma_bias=0.0,
+        rgb_bias=0.0,
+    )
     dec = NerfDecoder(8, (16, 16), ws, cfg)
     z = torch.zeros(1, 2, 8, requires_grad=True)
 

@@ -97,10 +97,11 @@ def test_pixel_rays_are_plucker_coordinates_of_each_pixels_ray() -> None:
     d, moment = rays[0, 0, :3], rays[0, 0, 3:]
     assert torch.allclose(d.norm(dim=0), torch.ones(8, 8), atol=1e-5)
     # the moment is the same from any point of the ray: (eye + t d) x d = eye x d
-    assert torch.allclose(moment, torch.linalg.cross(eye[:, None, None] + 0.7 * d, d, dim=0),
-                          atol=1e-5)  # fmt: skip
+    assert torch.allclose(
+        moment, torch.linalg.cross(eye[:, None, None] + 0.7 * d, d, dim=0), atol=1e-5
+    )
     # the ray through the image centre (a pixel corner at 8 x 8) points at the target
-    centre = (d[:, 3:5, 3:5].sum((1, 2)) / 4)
+    centre = d[:, 3:5, 3:5].sum((1, 2)) / 4
     toward = (target - eye) / (target - eye).norm()
     assert float(centre @ toward / centre.norm()) > 0.999
 
@@ -108,8 +109,9 @@ def test_pixel_rays_are_plucker_coordinates_of_each_pixels_ray() -> None:
 @pytest.mark.parametrize("rays", [False, True])
 def test_ray_inputs_tell_the_cnn_where_its_pixels_look(dataset: Dataset, rays: bool) -> None:
     torch.manual_seed(0)
-    enc = ImageEncoder(2, (16, 16), 8, enc_res=0, cnn="convnet", pool="flatten", norm="group",
-                       ray_inputs=rays)  # fmt: skip
+    enc = ImageEncoder(
+        2, (16, 16), 8, enc_res=0, cnn="convnet", pool="flatten", norm="group", ray_inputs=rays
+    )
     assert enc.cnn.net[0].in_channels == (9 if rays else 3)
     with torch.no_grad():
         enc.g[0].weight[:, -12:] = 0  # close the camera's path after the CNN
@@ -147,13 +149,15 @@ def test_flattened_maps_keep_where_objects_are() -> None:
     assert ConvNet(norm="group")(torch.rand(2, 3, 64, 64)).shape == (2, 128, 4, 4)
     enc = ImageEncoder(2, (64, 64), 8, enc_res=0, cnn="convnet", pool="flatten", norm="none")
     assert enc.g[0].in_features == 128 * 4 * 4 + 12
-    narrow = ImageEncoder(2, (64, 64), 8, enc_res=0, cnn="convnet", pool="flatten", norm="group",
-                          cnn_width=16)  # fmt: skip
+    narrow = ImageEncoder(
+        2, (64, 64), 8, enc_res=0, cnn="convnet", pool="flatten", norm="group", cnn_width=16
+    )
     assert narrow.cnn(torch.rand(2, 3, 64, 64)).shape == (2, 64, 4, 4)
     assert narrow.g[0].in_features == 64 * 4 * 4 + 12
     conv_weights = [p.numel() for n, p in narrow.cnn.named_parameters() if p.ndim == 4]
     assert sum(conv_weights) * 4 == pytest.approx(
-        sum(p.numel() for p in enc.cnn.parameters() if p.ndim == 4), rel=0.01)  # ~ width^2
+        sum(p.numel() for p in enc.cnn.parameters() if p.ndim == 4), rel=0.01
+    )  # ~ width^2
     x = torch.zeros(1, 1, 64, 64, 3)
     left, right = torch.zeros(1, 1, 2, 64, 64), torch.zeros(1, 1, 2, 64, 64)
     left[..., 20:30, 5:15], right[..., 20:30, 45:55] = 1, 1
@@ -177,8 +181,9 @@ def test_spatial_softargmax_finds_each_channels_peak() -> None:
 @pytest.mark.parametrize("cnn", ["convnet", "resnet18"])
 def test_keypoints_read_the_stride_4_map_beside_the_features(cnn: str) -> None:
     torch.manual_seed(0)
-    enc = ImageEncoder(1, (64, 64), 8, enc_res=0, cnn=cnn, pool="flatten", norm="group",
-                       keypoints=3)  # fmt: skip
+    enc = ImageEncoder(
+        1, (64, 64), 8, enc_res=0, cnn=cnn, pool="flatten", norm="group", keypoints=3
+    )
     c, h, w = enc.cnn.map_size(64, 64)
     assert enc.g[0].in_features == c * h * w + 2 * 3 + 12
     images, cams = torch.full((1, 1, 64, 64, 3), 0.9), torch.eye(3, 4)[None, None] + 0.01
@@ -212,10 +217,12 @@ def test_concat_merge_tells_apart_what_the_mean_of_mirrored_views_cancels() -> N
         return torch.cat([m, m.flip(-1)], 1)  # view 1: the mirror image
 
     with torch.no_grad():
-        assert torch.allclose(mean(images, masks(12), cams), mean(images, masks(48), cams),
-                              atol=1e-6)  # fmt: skip
-        assert not torch.allclose(cat(images, masks(12), cams), cat(images, masks(48), cams),
-                                  atol=1e-3)  # fmt: skip
+        assert torch.allclose(
+            mean(images, masks(12), cams), mean(images, masks(48), cams), atol=1e-6
+        )
+        assert not torch.allclose(
+            cat(images, masks(12), cams), cat(images, masks(48), cams), atol=1e-3
+        )
     with pytest.raises(ValueError, match="concat encoder of 2 views got 1"):
         cat(images[:, :1], masks(12)[:, :1], cams[:, :1])
     with pytest.raises(ValueError, match="valid: mean, concat"):
@@ -245,8 +252,9 @@ def test_cnn_width_reaches_the_convnet_and_only_the_convnet() -> None:
     make = stages.load("pretrain").make_config
     kw = encoder_kwargs(make("tiny", env="push", cnn="convnet", cnn_width=8), spec)
     assert kw["cnn_width"] == 8
-    assert build_model(make("tiny", env="push", cnn="convnet", cnn_width=8),
-                       spec).encoder.cnn.channels == (8, 16, 32, 32)  # fmt: skip
+    assert build_model(
+        make("tiny", env="push", cnn="convnet", cnn_width=8), spec
+    ).encoder.cnn.channels == (8, 16, 32, 32)
     assert "cnn_width" not in encoder_kwargs(make("tiny", env="push", cnn="resnet18"), spec)
 
 
@@ -254,8 +262,15 @@ def test_paper_preset_builds_the_authors_architecture() -> None:
     from nerfrl import stages
     from nerfrl.models.data import DataSpec
 
-    spec = DataSpec("door", ("door", "pusher"), 4, (150, 200),
-                    ((-0.27, -0.27, 0.0), (0.34, 0.03, 0.3)), False, 10)  # fmt: skip
+    spec = DataSpec(
+        "door",
+        ("door", "pusher"),
+        4,
+        (150, 200),
+        ((-0.27, -0.27, 0.0), (0.34, 0.03, 0.3)),
+        False,
+        10,
+    )
     cfg = stages.load("pretrain").make_config("paper", env="door")
     assert cfg.dilate == 24  # the authors' 29 px at 180 px, at door's 150 x 200
     model = build_model(cfg, spec)

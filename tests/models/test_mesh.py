@@ -120,8 +120,9 @@ def test_an_empty_field_gives_nan_not_a_crash(tmp_path: Path) -> None:
     assert m["iou"] == 0.0 and math.isnan(m["chamfer_mm"]) and math.isnan(m["centroid_mm"])
     listing = write_meshes(ex, tmp_path)
     assert listing["o0"]["files"] == [] and not list(tmp_path.glob("*.ply"))
-    report = geometry_report(Balls(scale=0.0), latents(CENTRE)[None],
-                             [{"o0": Ball(CENTRE)}], ["o0"], res=RES)
+    report = geometry_report(
+        Balls(scale=0.0), latents(CENTRE)[None], [{"o0": Ball(CENTRE)}], ["o0"], res=RES
+    )
     assert report["empty_o0"] == 1.0 and math.isnan(report["chamfer_mm_mean"])
     assert report["iou_o0"] == 0.0
 
@@ -162,26 +163,40 @@ def test_written_meshes_load_back(tmp_path: Path) -> None:
             assert back.is_watertight
             assert back.volume == pytest.approx(surface.mesh.volume, rel=1e-4)
         np.testing.assert_array_equal(ply.visual.vertex_colors, surface.mesh.visual.vertex_colors)
-    greys = {name: set(np.unique(s.mesh.visual.vertex_colors[:, 0]).tolist())
-             for name, s in ex.surfaces.items()}  # each ball in its own latent's grey
+    greys = {
+        name: set(np.unique(s.mesh.visual.vertex_colors[:, 0]).tolist())
+        for name, s in ex.surfaces.items()
+    }  # each ball in its own latent's grey
     assert greys == {"o0": {64}, "o1": {128}, COMPOSED: {64, 128}}
     saved = json.loads((tmp_path / "meshes.json").read_text())
     assert saved["grid"]["res"] == RES and saved["meshes"]["o1"]["watertight"]
     assert ex.composed.mesh.volume == pytest.approx(
-        ex.objects["o0"].mesh.volume + ex.objects["o1"].mesh.volume, rel=0.02)
+        ex.objects["o0"].mesh.volume + ex.objects["o1"].mesh.volume, rel=0.02
+    )
     centre = torch.tensor([0.0, 0.0, 0.15], dtype=torch.float64)
-    cams = np.stack([nerf.look_at(centre + torch.tensor([0.8 * np.cos(t), 0.8 * np.sin(t), 0.4],
-                                                        dtype=torch.float64),
-                                  centre, 40.0, (32, 32)).numpy() for t in (0.3, 2.0)])
-    plot_meshes(ex, {"o0": Ball(a, 0.05), "o1": Ball(b, 0.05)}, cams, (32, 32),
-                tmp_path / "meshes.png")
+    cams = np.stack(
+        [
+            nerf.look_at(
+                centre + torch.tensor([0.8 * np.cos(t), 0.8 * np.sin(t), 0.4], dtype=torch.float64),
+                centre,
+                40.0,
+                (32, 32),
+            ).numpy()
+            for t in (0.3, 2.0)
+        ]
+    )
+    plot_meshes(
+        ex, {"o0": Ball(a, 0.05), "o1": Ball(b, 0.05)}, cams, (32, 32), tmp_path / "meshes.png"
+    )
     assert Image.open(tmp_path / "meshes.png").size[0] > 300
 
 
 def test_pixel_rays_follow_the_camera_convention() -> None:
     """Same rays as the NeRF's, and a ball's ray-cast silhouette has its projected area."""
-    eye, centre = torch.tensor([0.6, -0.4, 0.5], dtype=torch.float64), torch.zeros(3,
-                                                                                   dtype=torch.float64)
+    eye, centre = (
+        torch.tensor([0.6, -0.4, 0.5], dtype=torch.float64),
+        torch.zeros(3, dtype=torch.float64),
+    )
     cam = nerf.look_at(eye, centre, 30.0, (24, 32))
     o, d = pixel_rays(cam.numpy(), 24, 32)
     o_ref, d_ref = nerf.camera_rays(cam, nerf.pixel_centres(24, 32).double())

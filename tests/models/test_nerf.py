@@ -52,8 +52,9 @@ def test_compose_single_object_is_identity() -> None:
     s, c = nerf.compose(sigma[None], rgb[None])
     assert torch.allclose(s, sigma) and torch.allclose(c, rgb, atol=1e-6)
     deltas = torch.full((3, 10), 0.1)
-    assert torch.allclose(nerf.volume_render(s, c, deltas)[0],
-                          nerf.volume_render(sigma, rgb, deltas)[0], atol=1e-6)  # fmt: skip
+    assert torch.allclose(
+        nerf.volume_render(s, c, deltas)[0], nerf.volume_render(sigma, rgb, deltas)[0], atol=1e-6
+    )
 
 
 def test_compose_is_sigma_weighted_mean() -> None:

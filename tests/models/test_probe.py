@@ -34,5 +34,6 @@ def test_freeze_and_report_probes_share_one_zero_spread_rule() -> None:
     assert ridge_r2(flat, y, episode) == pytest.approx(ridge_r2(x, y, episode), abs=1e-9)
     test = episode % 5 == 0
     linear = PROBES["linear"]
-    np.testing.assert_allclose(linear(flat[~test], y[~test], flat[test]),
-                               linear(x[~test], y[~test], x[test]))  # fmt: skip
+    np.testing.assert_allclose(
+        linear(flat[~test], y[~test], flat[test]), linear(x[~test], y[~test], x[test])
+    )

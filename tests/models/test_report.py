@@ -82,4 +82,5 @@ def test_error_shares_say_which_object_holds_the_region_error(dataset: Dataset) 
     assert sum(shares.values()) == pytest.approx(1.0)
     out = reporter(build_model(tiny(encoder="image", decoder="comp-nerf"), dataset.spec))
     assert sum(out[f"error_share_{o}"] for o in (*reporter.objects, "background")) == (
-        pytest.approx(1.0))
+        pytest.approx(1.0)
+    )

@@ -54,8 +54,13 @@ class TinyEnv(gym.Env):
         kp = np.zeros((2, 3), np.float32)
         kp[0, :2], kp[1, :2] = self.agent, self.goal
         state = np.concatenate([self.agent, self.goal]).astype(np.float32)
-        return {"images": images, "masks": masks, "cameras": cameras, "keypoints": kp,
-                "state": state}
+        return {
+            "images": images,
+            "masks": masks,
+            "cameras": cameras,
+            "keypoints": kp,
+            "state": state,
+        }
 
     def reset(self, *, seed: int | None = None, options: dict | None = None) -> tuple[Any, dict]:
         super().reset(seed=seed)
@@ -68,8 +73,13 @@ class TinyEnv(gym.Env):
         self.agent = np.clip(self.agent + 0.25 * np.clip(action, -1, 1), -1, 1)
         self.t += 1
         success = bool(np.linalg.norm(self.agent - self.goal) < 0.3)
-        return self._obs(), float(success), success, self.t >= self.max_steps, {
-            "is_success": success}
+        return (
+            self._obs(),
+            float(success),
+            success,
+            self.t >= self.max_steps,
+            {"is_success": success},
+        )
 
 
 class ProjectionEncoder:
@@ -123,8 +133,11 @@ def install_doubles(monkeypatch: pytest.MonkeyPatch, root: Path) -> tuple[Projec
 
     monkeypatch.setattr(nerfrl.stages.ppo, "ENV_NAMES", (*nerfrl.stages.ppo.ENV_NAMES, "tiny"))
     real_make = nerfrl.envs.make
-    monkeypatch.setattr(nerfrl.envs, "make",
-                        lambda name, **kw: TinyEnv() if name == "tiny" else real_make(name, **kw))
+    monkeypatch.setattr(
+        nerfrl.envs,
+        "make",
+        lambda name, **kw: TinyEnv() if name == "tiny" else real_make(name, **kw),
+    )
     enc = ProjectionEncoder()
     frozen = types.ModuleType("nerfrl.models.frozen")
     frozen.FrozenEncoder = types.SimpleNamespace(load=lambda path, device="cpu": enc)
@@ -133,6 +146,9 @@ def install_doubles(monkeypatch: pytest.MonkeyPatch, root: Path) -> tuple[Projec
     enc_dir.mkdir()
     meta = {"encoder": "image", "decoder": "comp-nerf", "spec": enc.spec}  # as `freeze` writes
     (enc_dir / "encoder.json").write_text(json.dumps(meta))
-    np.savez(enc_dir / "latent_stats.npz", mean=np.zeros(enc.dim, np.float32),
-             std=np.ones(enc.dim, np.float32))
+    np.savez(
+        enc_dir / "latent_stats.npz",
+        mean=np.zeros(enc.dim, np.float32),
+        std=np.ones(enc.dim, np.float32),
+    )
     return enc, enc_dir

@@ -44,8 +44,9 @@ def test_patches_land_on_the_object_and_none_removes_nothing() -> None:
 
 def test_mask_perturbation_never_touches_images(encoder: ProjectionEncoder) -> None:
     feats = EncoderFeatures(encoder, mask_transform=MaskPerturbation(2, 0.25, seed=0))
-    venv = EncodingVecEnv(DummyVecEnv([partial(make_tiny, ("images", "masks", "cameras"))] * 2),
-                          feats)
+    venv = EncodingVecEnv(
+        DummyVecEnv([partial(make_tiny, ("images", "masks", "cameras"))] * 2), feats
+    )
     venv.seed(0)
     venv.reset()
     raw = venv.last_raw
@@ -62,8 +63,9 @@ def test_episodes_depend_on_seed_not_on_worker_count() -> None:
 
     res = []
     for n in (1, 3):
-        venv = EncodingVecEnv(DummyVecEnv([partial(make_tiny, ("keypoints",))] * n),
-                              StateFeatures("keypoints", 6))
+        venv = EncodingVecEnv(
+            DummyVecEnv([partial(make_tiny, ("keypoints",))] * n), StateFeatures("keypoints", 6)
+        )
         res.append(run_episodes(venv, act, 100, 5))
     assert res[0] == res[1] and [e.seed for e in res[0]] == [100, 101, 102, 103, 104]
     s = Summary.of(res[0])

@@ -13,14 +13,25 @@ from nerfrl.rl.ppo import (
     write_curve,
 )
 from nerfrl.rl.wrapper import EncoderFeatures, StateFeatures
+from nerfrl.stages.ppo import Config
 from tests.rl.conftest import ProjectionEncoder, make_tiny
 
-TINY = TrainSettings(steps=128, seed=0, eval_every=64, eval_episodes=2, checkpoint_every=64,
-                     n_steps=32, batch_size=32)
+TINY = TrainSettings.of(
+    Config(
+        steps=128,
+        seed=0,
+        eval_every=64,
+        eval_episodes=2,
+        checkpoint_every=64,
+        n_steps=32,
+        batch_size=32,
+    )
+)
 
 
-def test_tiny_ppo_on_latents_writes_curve_and_checkpoints(tmp_path: Path,
-                                                          encoder: ProjectionEncoder) -> None:
+def test_tiny_ppo_on_latents_writes_curve_and_checkpoints(
+    tmp_path: Path, encoder: ProjectionEncoder
+) -> None:
     fn = partial(make_tiny, ("images", "masks", "cameras"))
     res = train(fn, EncoderFeatures(encoder), TINY, tmp_path, n_envs=2, progress=False)
     assert res.steps == 128
@@ -49,6 +60,10 @@ def test_random_curve_and_best_checkpoint() -> None:
     res = random_curve(fn, StateFeatures("state", 4), TINY, n_envs=2)
     assert [p.step for p in res.curve] == [0, 64, 128] and res.checkpoints == []
     assert all(np.isfinite(p.mean_return) for p in res.curve)
-    ck = [Checkpoint(50, "a", 0.2), Checkpoint(100, "b", 0.6), Checkpoint(150, "c", 0.6),
-          Checkpoint(200, "d", 0.4)]
+    ck = [
+        Checkpoint(50, "a", 0.2),
+        Checkpoint(100, "b", 0.6),
+        Checkpoint(150, "c", 0.6),
+        Checkpoint(200, "d", 0.4),
+    ]
     assert best_checkpoint(ck).path == "c"

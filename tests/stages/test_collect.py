@@ -26,8 +26,9 @@ def test_workers_do_not_change_the_bytes(tmp_path: Path) -> None:
     n = collect.SHARD + 6  # two shards
     metrics = {}
     for w in (1, 2):
-        metrics[w] = collect.run(Config(env="push", n=n, res=16, workers=w, seed=3), {},
-                                 tmp_path / str(w))
+        metrics[w] = collect.run(
+            Config(env="push", n=n, res=16, workers=w, seed=3), {}, tmp_path / str(w)
+        )
     a, b = _arrays(tmp_path / "1"), _arrays(tmp_path / "2")
     assert sorted(a) == sorted(b)
     for k in a:
@@ -58,10 +59,14 @@ def test_schema(tmp_path: Path, env: str) -> None:
     g = zarr.open_group(str(tmp_path / "data.zarr"), mode="r")
     m, k, s, p = {"mug": (2, 4, 3, 8), "door": (2, 5, 4, 5)}[env]
     expect = {
-        "images": ((5, 2, 24, 24, 3), np.uint8), "masks": ((5, 2, m, 24, 24), np.bool_),
-        "cameras": ((5, 2, 3, 4), np.float32), "keypoints": ((5, k, 3), np.float32),
-        "state": ((5, s), np.float32), "shape_params": ((5, p), np.float32),
-        "episode": ((5,), np.int64), "step": ((5,), np.int64),
+        "images": ((5, 2, 24, 24, 3), np.uint8),
+        "masks": ((5, 2, m, 24, 24), np.bool_),
+        "cameras": ((5, 2, 3, 4), np.float32),
+        "keypoints": ((5, k, 3), np.float32),
+        "state": ((5, s), np.float32),
+        "shape_params": ((5, p), np.float32),
+        "episode": ((5,), np.int64),
+        "step": ((5,), np.int64),
         "perturbed_images": ((5, 2, 24, 24, 3), np.uint8),
         "perturbed_masks": ((5, 2, m, 24, 24), np.bool_),
         "perturbed_cameras": ((5, 2, 3, 4), np.float32),
@@ -114,8 +119,9 @@ def test_validation_and_presets() -> None:
 
 
 def test_import_is_light() -> None:
-    code = ("import sys, nerfrl.stages.collect; "
-            "print('mujoco' in sys.modules, 'torch' in sys.modules)")
+    code = (
+        "import sys, nerfrl.stages.collect; print('mujoco' in sys.modules, 'torch' in sys.modules)"
+    )
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
     assert out.stdout.split() == ["False", "False"]
 
@@ -135,8 +141,12 @@ def test_a_killed_collect_resumes_with_the_same_bytes_and_id(tmp_path: Path) -> 
     killed = tmp_path / "killed"
     killed.mkdir()
     env = {**os.environ, "MUJOCO_GL": os.environ.get("MUJOCO_GL", "egl")}
-    proc = subprocess.Popen([sys.executable, "-m", "nerfrl", "--store", str(killed), *args],
-                            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, env=env)
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "nerfrl", "--store", str(killed), *args],
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.DEVNULL,
+        env=env,
+    )
     deadline = time.time() + 120
     while time.time() < deadline and not list(killed.glob(".tmp/*-resume/shards/shard_*[0-9].npz")):
         time.sleep(0.02)

@@ -31,9 +31,20 @@ def _fake_runs(root: Path) -> dict[str, Path]:
             d = root / f"run{i}"
             d.mkdir()
             PolicyInfo({"env": "push", "seed": seed}, method, None, 8, {}).write(d)
-            (d / "curve.json").write_text(json.dumps(
-                [{"step": s, "success_rate": v, "mean_return": v, "episodes": 0,
-                  "eval_episodes": 30} for s, v in zip(STEPS, success, strict=True)]))
+            (d / "curve.json").write_text(
+                json.dumps(
+                    [
+                        {
+                            "step": s,
+                            "success_rate": v,
+                            "mean_return": v,
+                            "episodes": 0,
+                            "eval_episodes": 30,
+                        }
+                        for s, v in zip(STEPS, success, strict=True)
+                    ]
+                )
+            )
             inputs[f"runs.{i}"] = d
             i += 1
     return inputs
@@ -43,8 +54,12 @@ def test_compare_draws_mean_and_band(tmp_path: Path) -> None:
     out = tmp_path / "out"
     out.mkdir()
     m = compare.run(compare.Config(resamples=300), _fake_runs(tmp_path), out)
-    assert m == {"runs": 5, "methods": 2, "best_method": "NeRF-RL comp.+image",
-                 "best_iqm_final": pytest.approx(0.9)}
+    assert m == {
+        "runs": 5,
+        "methods": 2,
+        "best_method": "NeRF-RL comp.+image",
+        "best_iqm_final": pytest.approx(0.9),
+    }
     for ext in ("png", "svg", "pdf"):
         assert (out / f"curves_push.{ext}").stat().st_size > 1000
     rows = list(csv.DictReader((out / "curves.csv").open()))
@@ -70,26 +85,43 @@ def test_untrained_and_standardised_runs_are_their_own_methods_and_compared_at_e
     from nerfrl.models.records import EncoderInfo
 
     inputs = {}
-    for i, (epochs, normalize, steps) in enumerate([(6, True, 300), (6, True, 300),
-                                                    (0, True, 120), (6, False, 120)]):
+    for i, (epochs, normalize, steps) in enumerate(
+        [(6, True, 300), (6, True, 300), (0, True, 120), (6, False, 120)]
+    ):
         d, enc = tmp_path / f"run{i}", tmp_path / f"enc{i}"
         d.mkdir()
         enc.mkdir()
-        EncoderInfo(encoder="image", spec={}, decoder="comp-nerf",
-                    config={"epochs": epochs}).write(enc)
-        PolicyInfo({"env": "door", "seed": i, "normalize": normalize}, "NeRF-RL comp.+image",
-                   {}, 8, {}).write(d)
+        EncoderInfo(encoder="image", spec={}, decoder="comp-nerf", config={"epochs": epochs}).write(
+            enc
+        )
+        PolicyInfo(
+            {"env": "door", "seed": i, "normalize": normalize}, "NeRF-RL comp.+image", {}, 8, {}
+        ).write(d)
         grid = np.linspace(0, steps, 5)
-        (d / "curve.json").write_text(json.dumps(
-            [{"step": s, "success_rate": s / 300, "mean_return": 0, "episodes": 0,
-              "eval_episodes": 30} for s in grid]))
+        (d / "curve.json").write_text(
+            json.dumps(
+                [
+                    {
+                        "step": s,
+                        "success_rate": s / 300,
+                        "mean_return": 0,
+                        "episodes": 0,
+                        "eval_episodes": 30,
+                    }
+                    for s in grid
+                ]
+            )
+        )
         inputs |= {f"runs.{i}": d, f"runs.{i}.encoder": enc}
     out = tmp_path / "out"
     out.mkdir()
     compare.run(compare.Config(resamples=50), inputs, out)
     rows = {r["method"]: r for r in csv.DictReader((out / "summary.csv").open())}
-    assert list(rows) == ["NeRF-RL comp.+image", "NeRF-RL comp.+image (standardised)",
-                          "NeRF-RL comp.+image, untrained (standardised)"]
+    assert list(rows) == [
+        "NeRF-RL comp.+image",
+        "NeRF-RL comp.+image (standardised)",
+        "NeRF-RL comp.+image, untrained (standardised)",
+    ]
     std = rows["NeRF-RL comp.+image (standardised)"]
     assert std["runs"] == "2" and std["final_step"] == "300" and std["common_step"] == "120"
     assert float(std["iqm_common"]) == pytest.approx(0.4)  # 120 / 300, at the steps all ran
@@ -125,15 +157,33 @@ def test_one_encoder_frozen_at_several_epochs_gives_a_curve_per_epoch(tmp_path: 
         d, enc = tmp_path / f"run{i}", tmp_path / f"enc{i}"
         d.mkdir()
         enc.mkdir()
-        EncoderInfo(encoder="image", spec={}, decoder="comp-nerf", checkpoint=checkpoint,
-                    config={"epochs": 6}).write(enc)
+        EncoderInfo(
+            encoder="image",
+            spec={},
+            decoder="comp-nerf",
+            checkpoint=checkpoint,
+            config={"epochs": 6},
+        ).write(enc)
         PolicyInfo({"env": "door", "seed": seed}, "NeRF-RL comp.+image", {}, 8, {}).write(d)
-        (d / "curve.json").write_text(json.dumps(
-            [{"step": s, "success_rate": checkpoint * s / 1000, "mean_return": 0, "episodes": 0,
-              "eval_episodes": 30} for s in (0, 100)]))
+        (d / "curve.json").write_text(
+            json.dumps(
+                [
+                    {
+                        "step": s,
+                        "success_rate": checkpoint * s / 1000,
+                        "mean_return": 0,
+                        "episodes": 0,
+                        "eval_episodes": 30,
+                    }
+                    for s in (0, 100)
+                ]
+            )
+        )
         inputs |= {f"runs.{i}": d, f"runs.{i}.encoder": enc}
     assert [r.method for r in compare.load_runs(inputs)] == [
-        "NeRF-RL comp.+image, epoch 1", "NeRF-RL comp.+image, epoch 3"] * 2
+        "NeRF-RL comp.+image, epoch 1",
+        "NeRF-RL comp.+image, epoch 3",
+    ] * 2
     out = tmp_path / "out"
     out.mkdir()
     compare.run(compare.Config(resamples=50), inputs, out)
@@ -157,7 +207,8 @@ def test_runs_csv_pools_runs_of_several_compares_into_the_same_tables(tmp_path: 
     compare.run(cfg, {k: v for k, v in inputs.items() if k not in ("runs.0", "runs.3")}, b)
     runs = pool([a / "runs.csv", b / "runs.csv", a / "runs.csv"])  # a twice: one copy kept
     assert sorted((r.method, r.seed) for r in runs) == sorted(
-        (m, s) for m, seeds in CURVES.items() for s in range(len(seeds)))
+        (m, s) for m, seeds in CURVES.items() for s in range(len(seeds))
+    )
     only = pool([a / "runs.csv", b / "runs.csv"], only=r"\+image")  # a subset's figure
     image_runs = [("NeRF-RL comp.+image", s) for s in range(3)]
     assert sorted((r.method, r.seed) for r in only) == image_runs
@@ -183,21 +234,31 @@ def test_runs_csv_pools_runs_of_several_compares_into_the_same_tables(tmp_path: 
 def test_a_convnet_of_another_width_is_its_own_method() -> None:
     from nerfrl.models.records import EncoderInfo
 
-    info = PolicyInfo({"env": "door", "seed": 0, "normalize": True}, "NeRF-RL comp.+image", {},
-                      8, {})  # fmt: skip
+    info = PolicyInfo(
+        {"env": "door", "seed": 0, "normalize": True}, "NeRF-RL comp.+image", {}, 8, {}
+    )
 
     def named(**config: object) -> str:
-        return compare.label(info, EncoderInfo(encoder="image", spec={}, decoder="comp-nerf",
-                                               config={"epochs": 6, **config}))  # fmt: skip
+        return compare.label(
+            info,
+            EncoderInfo(
+                encoder="image", spec={}, decoder="comp-nerf", config={"epochs": 6, **config}
+            ),
+        )
 
-    assert named(cnn="convnet") == named(cnn="convnet", cnn_width=32) == named(cnn="resnet18",
-                                                                               cnn_width=16)
+    assert (
+        named(cnn="convnet")
+        == named(cnn="convnet", cnn_width=32)
+        == named(cnn="resnet18", cnn_width=16)
+    )
     assert named(cnn="convnet", cnn_width=16) == "NeRF-RL comp.+image, width 16 (standardised)"
-    field_info = PolicyInfo({"env": "door", "seed": 0, "normalize": True}, "NeRF-RL comp.+field",
-                            {}, 8, {})  # fmt: skip
+    field_info = PolicyInfo(
+        {"env": "door", "seed": 0, "normalize": True}, "NeRF-RL comp.+field", {}, 8, {}
+    )
     field_config = {"encoder": "field", "cnn": "convnet", "cnn_width": 8}
-    field = compare.label(field_info, EncoderInfo(encoder="field", spec={}, decoder="comp-nerf",
-                                                  config=field_config))  # fmt: skip
+    field = compare.label(
+        field_info, EncoderInfo(encoder="field", spec={}, decoder="comp-nerf", config=field_config)
+    )
     assert field == "NeRF-RL comp.+field (standardised)"  # a field encoder has no convnet width
 
 
@@ -209,14 +270,17 @@ def test_results_table_joins_each_method_with_its_representation_row(tmp_path: P
     head = "| encoder | steps | min | epoch | psnr | gain | full | probes | per target |\n|---|\n"
     (tmp_path / "representation.md").write_text(
         head + "| NeRF-RL comp.+image | 3000 | 15.1 | 5 | 22.3 (18.1) | +4.2 | 25.2 (21.1) "
-        "| 0.70 / 0.54 / 0.73 | pusher_x 1.00 |\n")
+        "| 0.70 / 0.54 / 0.73 | pusher_x 1.00 |\n"
+    )
     summary = {r["method"]: r for r in csv.DictReader((tmp_path / "summary.csv").open())}
     lines = table(tmp_path, [100, 400]).splitlines()
     assert len(lines) == 2 + len(CURVES)
     for line, (method, runs) in zip(lines[2:], CURVES.items(), strict=True):
         row = summary[method]
-        iqm = f"{float(row['iqm_100']):.2f} [{float(row['iqm_100_low']):.2f}, " \
-              f"{float(row['iqm_100_high']):.2f}]"
+        iqm = (
+            f"{float(row['iqm_100']):.2f} [{float(row['iqm_100_low']):.2f}, "
+            f"{float(row['iqm_100_high']):.2f}]"
+        )
         report = "| +4.2 dB | 0.70 |" if method.startswith("NeRF") else "| - | - |"
         assert line == f"| {method} | {len(runs)} {report} {iqm} | - | {float(row['auc']):.2f} |"
 
@@ -229,5 +293,8 @@ def test_results_table_names_the_env_where_the_study_holds_two(tmp_path: Path) -
     compare.run(compare.Config(resamples=300, at_steps=(100,)), inputs, tmp_path)
     rows = table(tmp_path, [100]).splitlines()[2:]
     names = [row.split(" | ")[0].removeprefix("| ") for row in rows]
-    assert sorted(names) == ["Keypoints (push)", "Keypoints (push-single)",
-                             "NeRF-RL comp.+image (push)"]
+    assert sorted(names) == [
+        "Keypoints (push)",
+        "Keypoints (push-single)",
+        "NeRF-RL comp.+image (push)",
+    ]

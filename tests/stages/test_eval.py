@@ -42,10 +42,15 @@ def test_eval_with_high_mask_perturbation_and_video(monkeypatch, tmp_path: Path)
 
 
 def test_checkpoint_selection(tmp_path: Path) -> None:
-    (tmp_path / "checkpoints.json").write_text(json.dumps(
-        [{"step": 50, "path": "a.zip", "success_rate": 0.5},
-         {"step": 100, "path": "b.zip", "success_rate": 0.7},
-         {"step": 150, "path": "c.zip", "success_rate": 0.1}]))
+    (tmp_path / "checkpoints.json").write_text(
+        json.dumps(
+            [
+                {"step": 50, "path": "a.zip", "success_rate": 0.5},
+                {"step": 100, "path": "b.zip", "success_rate": 0.7},
+                {"step": 150, "path": "c.zip", "success_rate": 0.1},
+            ]
+        )
+    )
     assert select_checkpoint(tmp_path, "best") == (100, tmp_path / "checkpoints" / "b.zip")
     assert select_checkpoint(tmp_path, "last")[0] == 150
     assert select_checkpoint(tmp_path, "50")[0] == 50
@@ -81,21 +86,34 @@ def test_mask_table_reads_each_encoder_run_of_one_env_and_budget(tmp_path: Path)
     put("ppo", "b" * 64, "2", env="door", params={"steps": 100}, inputs={})  # keypoints
     put("ppo", "c" * 64, "3", env="mug", params={"steps": 100}, inputs={"encoder": "e"})
     put("ppo", "d" * 64, "4", env="door", params={"steps": 50}, inputs={"encoder": "e"})
-    for i, (level, created, rate, n) in enumerate([("low", "5", 0.1, 30), ("low", "7", 0.4, 30),
-                                                   ("none", "6", 0.9, 30),
-                                                   ("none", "8", 0.5, 100)]):  # fmt: skip
-        put("eval", f"{i}" * 64, created, inputs={"policy": "a" * 64},
-            params={"checkpoint": "best", "mask_perturb": level, "episodes": n})  # fmt: skip
+    for i, (level, created, rate, n) in enumerate(
+        [
+            ("low", "5", 0.1, 30),
+            ("low", "7", 0.4, 30),
+            ("none", "6", 0.9, 30),
+            ("none", "8", 0.5, 100),
+        ]
+    ):
+        put(
+            "eval",
+            f"{i}" * 64,
+            created,
+            inputs={"policy": "a" * 64},
+            params={"checkpoint": "best", "mask_perturb": level, "episodes": n},
+        )
         (tmp_path / "eval" / (f"{i}" * 64) / "eval.json").write_text(
-            json.dumps({"success_rate": rate}))
+            json.dumps({"success_rate": rate})
+        )
     store = Store(tmp_path)
     assert [a.id for a in encoder_runs(store, "door", 100)] == ["a" * 64]
     evals = evals_of(store, "a" * 64)
     assert {k: v["success_rate"] for k, v in evals.items()} == {"low": 0.4, "none": 0.9}
     assert evals_of(store, "a" * 64, episodes=100)["none"]["success_rate"] == 0.5  # a recheck
     lines = queue(store, ["a" * 64, "b" * 64])
-    assert lines == [f"--policy {'a' * 64} --checkpoint best --mask-perturb {lv}"
-                     for lv in ("none", "low", "high")]  # fmt: skip
+    assert lines == [
+        f"--policy {'a' * 64} --checkpoint best --mask-perturb {lv}"
+        for lv in ("none", "low", "high")
+    ]
 
 
 def test_mask_table_keeps_the_earlier_seeds_it_does_not_measure() -> None:
@@ -104,19 +122,25 @@ def test_mask_table_keeps_the_earlier_seeds_it_does_not_measure() -> None:
     written, a merged row's means are over its seeds."""
     from experiments.mask_table import merge, parse, render
 
-    earlier = "\n".join([
-        "| method | seeds | none perturbation | low perturbation | high perturbation |",
-        "| --- | --- | --- | --- | --- |",
-        "| A | 0 1 | 0.02 (0.00, 0.03) | 0.50 (0.40, 0.60) | – |",
-        "| B | 0 1 | 1.00 (1.00, 1.00) | 0.05 (0.00, 0.10) | 0.20 (–, 0.20) |"])  # fmt: skip
+    earlier = "\n".join(
+        [
+            "| method | seeds | none perturbation | low perturbation | high perturbation |",
+            "| --- | --- | --- | --- | --- |",
+            "| A | 0 1 | 0.02 (0.00, 0.03) | 0.50 (0.40, 0.60) | – |",
+            "| B | 0 1 | 1.00 (1.00, 1.00) | 0.05 (0.00, 0.10) | 0.20 (–, 0.20) |",
+        ]
+    )
     rows = parse(earlier)
     assert rows["A"] == {0: {"none": 0.0, "low": 0.4}, 1: {"none": 0.03, "low": 0.6}}
     assert rows["B"][0] == {"none": 1.0, "low": 0.0}
-    new = {"B": {1: {"none": 0.5, "low": 0.5, "high": 0.5}, 2: {"none": 0.9}},
-           "C": {2: {"none": 0.1, "low": 0.2, "high": 0.3}}}  # fmt: skip
+    new = {
+        "B": {1: {"none": 0.5, "low": 0.5, "high": 0.5}, 2: {"none": 0.9}},
+        "C": {2: {"none": 0.1, "low": 0.2, "high": 0.3}},
+    }
     lines = render(merge(new, rows), earlier)
     assert lines[2] == earlier.splitlines()[2]  # A untouched: its 0.02 is not recomputed
-    assert lines[3] == ("| B | 0 1 2 | 0.80 (1.00, 0.50, 0.90) | 0.25 (0.00, 0.50, –) "
-                        "| 0.50 (–, 0.50, –) |")  # fmt: skip
+    assert lines[3] == (
+        "| B | 0 1 2 | 0.80 (1.00, 0.50, 0.90) | 0.25 (0.00, 0.50, –) | 0.50 (–, 0.50, –) |"
+    )
     assert lines[4] == "| C | 2 | 0.10 (0.10) | 0.20 (0.20) | 0.30 (0.30) |"
     assert parse("\n".join(lines))["B"][2] == {"none": 0.9}  # what it writes, it reads back

@@ -21,8 +21,9 @@ def pretrained(tmp_path_factory: pytest.TempPathFactory) -> Path:
     write_synthetic(root / "collect" / "data.zarr", n=4, views=2, res=16, seed=2)
     out = root / "pretrain"
     out.mkdir()
-    pretrain.run(tiny(encoder="image", decoder="comp-nerf", epochs=1), {"data": root / "collect"},
-                 out)  # fmt: skip
+    pretrain.run(
+        tiny(encoder="image", decoder="comp-nerf", epochs=1), {"data": root / "collect"}, out
+    )
     return out
 
 

@@ -1,15 +1,20 @@
 import dataclasses
+import hashlib
 import json
 from pathlib import Path
 
 import pytest
 
+from nerfrl import stages
+from nerfrl.names import ENV_REVISIONS
 from nerfrl.rl.policy import PolicyInfo, env_kwargs
-from nerfrl.stages import ppo
+from nerfrl.stages import ppo, split_params
+from nerfrl.store import artifact_id, canonical_json
 from tests.rl.conftest import install_doubles
 
-TINY = dict(steps=128, eval_every=64, eval_episodes=2, checkpoint_every=64, n_steps=32,
-            batch_size=32)
+TINY = dict(
+    steps=128, eval_every=64, eval_episodes=2, checkpoint_every=64, n_steps=32, batch_size=32
+)
 
 
 def tiny_encoder_run(monkeypatch: pytest.MonkeyPatch, root: Path) -> tuple[Path, dict, object]:
@@ -47,8 +52,11 @@ def test_config_must_match_encoder_spec(monkeypatch, tmp_path: Path) -> None:
     with pytest.raises(ValueError, match="encoder input"):
         ppo.run(ppo.Config(), {}, tmp_path)
     with pytest.raises(ValueError, match="not both"):
-        ppo.run(ppo.Config(env="tiny", views=2, res=16, state="keypoints"),
-                {"encoder": enc_dir}, tmp_path)
+        ppo.run(
+            ppo.Config(env="tiny", views=2, res=16, state="keypoints"),
+            {"encoder": enc_dir},
+            tmp_path,
+        )
 
 
 def test_keypoints_and_random_runs_on_push(tmp_path: Path) -> None:
@@ -83,8 +91,9 @@ def real_frozen_dir(root: Path) -> Path:
     d.mkdir()
     torch.save(build_encoder("image", kwargs).eval().state_dict(), d / "encoder.pt")
     spec = {"env": "push", "objects": ["box", "pusher"], "views": 2, "res": [32, 32]}
-    (d / "encoder.json").write_text(json.dumps(
-        {"encoder": "image", "decoder": "comp-nerf", "kwargs": kwargs, "spec": spec}))
+    (d / "encoder.json").write_text(
+        json.dumps({"encoder": "image", "decoder": "comp-nerf", "kwargs": kwargs, "spec": spec})
+    )
     return d
 
 
@@ -94,15 +103,19 @@ def test_real_frozen_encoder_on_push(tmp_path: Path) -> None:
     enc_dir = real_frozen_dir(tmp_path)
     out = tmp_path / "ppo"
     out.mkdir()
-    cfg = ppo.Config(env="push", views=2, res=32, n_envs=1, device="cpu",
-                     **{**TINY, "eval_episodes": 1})
+    cfg = ppo.Config(
+        env="push", views=2, res=32, n_envs=1, device="cpu", **{**TINY, "eval_episodes": 1}
+    )
     m = ppo.run(cfg, {"encoder": enc_dir}, out)
     assert m["method"] == "NeRF-RL comp.+image" and m["steps"] == 128
     assert json.loads((out / "ppo.json").read_text())["dim"] == 2 * 16
     ev_out = tmp_path / "eval"
     ev_out.mkdir()
-    e = ev.run(ev.Config(episodes=1, mask_perturb="low", n_envs=1, device="cpu"),
-               {"policy": out, "policy.encoder": enc_dir}, ev_out)
+    e = ev.run(
+        ev.Config(episodes=1, mask_perturb="low", n_envs=1, device="cpu"),
+        {"policy": out, "policy.encoder": enc_dir},
+        ev_out,
+    )
     assert e["episodes"] == 1 and e["method"] == "NeRF-RL comp.+image"
 
 
@@ -114,10 +127,44 @@ def test_version_1_freeze_without_norm_loads_with_groupnorm(tmp_path: Path) -> N
     from nerfrl.models.frozen import FrozenEncoder
 
     kwargs = {"objects": 2, "res": [32, 32], "latent": 16, "hidden": 32}
-    torch.save(build_encoder("image", {**kwargs, "norm": "group"}).state_dict(),
-               tmp_path / "encoder.pt")
+    torch.save(
+        build_encoder("image", {**kwargs, "norm": "group"}).state_dict(), tmp_path / "encoder.pt"
+    )
     spec = {"env": "push", "objects": ["box", "pusher"], "views": 2, "res": [32, 32]}
-    (tmp_path / "encoder.json").write_text(json.dumps({"encoder": "image", "kwargs": kwargs,
-                                                       "spec": spec}))
+    (tmp_path / "encoder.json").write_text(
+        json.dumps({"encoder": "image", "kwargs": kwargs, "spec": spec})
+    )
     frozen = FrozenEncoder.load(tmp_path)
     assert isinstance(frozen.encoder.cnn.bn1, torch.nn.GroupNorm) and frozen.dim == 32
+
+
+def test_ppo_hyperparameters_enter_the_id_only_when_changed() -> None:
+    """The PPO settings added for the screens leave every earlier id as it was (this literal is
+    the id of door keypoints at the cpu preset before they existed); a changed one is a new id."""
+    stage = stages.load("ppo")
+
+    def id_of(**flags: object) -> str:
+        cfg = stage.resolve(
+            "cpu", "door", [("flag", {"env": "door", "state": "keypoints", **flags})]
+        ).cfg
+        return artifact_id("ppo", stage.version, split_params(cfg)[0], {})
+
+    assert id_of() == "f6acb172a63e4ee677167b3be31d2a0c6f70ead6fbf4baea54f2c76cc2cf6b0a"
+    assert id_of(learning_rate=3e-4, ent_coef=0.0) == id_of()
+    assert id_of(learning_rate=1e-3) != id_of()
+    assert stage.config(**split_params(stage.config(ent_coef=0.01))[0]).ent_coef == 0.01
+
+
+def test_env_revision_enters_ids_of_its_env_only() -> None:
+    params = {"env": "mug", "state": "keypoints"}
+    assert ENV_REVISIONS["mug"] >= 1 and "door" not in ENV_REVISIONS
+    plain = {"stage": "ppo", "version": 3, "params": params, "inputs": {}}
+    assert (
+        artifact_id("ppo", 3, params, {})
+        != hashlib.sha256(canonical_json(plain).encode()).hexdigest()
+    )
+    door = {**params, "env": "door"}
+    assert (
+        artifact_id("ppo", 3, door, {})
+        == hashlib.sha256(canonical_json({**plain, "params": door}).encode()).hexdigest()
+    )

@@ -16,6 +16,7 @@ def test_presets_override_fields_with_valid_values_only(name: str) -> None:
     stage = stages.load(name)
     assert set(stage.presets) == {"tiny", "cpu", "paper"}
     defaults = {f.name: f.default for f in dataclasses.fields(stage.config)}
+
     def flat(entry: dict, where: str) -> dict[str, tuple[str, object]]:
         out = {}
         for key, value in entry.items():

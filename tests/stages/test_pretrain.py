@@ -34,8 +34,15 @@ def test_pretrain_writes_checkpoints_curves_grids_and_metrics(data_dir: Path, tm
     assert len(rows) == metrics["steps"] == 3 * -(-train_samples // cfg.batch)
     assert (tmp_path / "loss.png").is_file() and (tmp_path / "loss.json").is_file()
     assert metrics["val_samples"] > 0 and 5.0 < metrics["psnr_region"] < 60.0
-    for key in ("mean_psnr_region", "black_psnr_full", "psnr_region_gain", "knn_r2_mean",
-                "untrained_psnr_region", "untrained_knn_r2_mean", "train_minutes"):
+    for key in (
+        "mean_psnr_region",
+        "black_psnr_full",
+        "psnr_region_gain",
+        "knn_r2_mean",
+        "untrained_psnr_region",
+        "untrained_knn_r2_mean",
+        "train_minutes",
+    ):
         assert np.isfinite(metrics[key]), key
     assert json.loads((tmp_path / "metrics.json").read_text()) == json.loads(json.dumps(metrics))
     rows = json.loads((tmp_path / "report.json").read_text())
@@ -83,8 +90,10 @@ def test_unknown_norm_fails_before_writing(data_dir: Path, tmp_path: Path) -> No
 
 
 def test_stage_modules_do_not_import_torch_at_import_time() -> None:
-    code = ("import sys, nerfrl.stages.pretrain, nerfrl.stages.freeze, nerfrl.stages.render; "
-            "print('torch' in sys.modules)")  # fmt: skip
+    code = (
+        "import sys, nerfrl.stages.pretrain, nerfrl.stages.freeze, nerfrl.stages.render; "
+        "print('torch' in sys.modules)"
+    )
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
     assert out.stdout.strip() == "False"
 
@@ -132,8 +141,7 @@ def old_artifact(tmp_path: Path, keep: set[str]) -> None:
 
 
 @pytest.mark.parametrize("version", [1, 2])
-def test_version_1_and_2_artifacts_still_load(data_dir: Path, tmp_path: Path,
-                                              version: int) -> None:  # fmt: skip
+def test_version_1_and_2_artifacts_still_load(data_dir: Path, tmp_path: Path, version: int) -> None:
     """Files written before the model options of version 3 load as the model they were: the
     decoder's fields from OLDER_DEFAULTS, the encoder from its stored arguments (version 1 named
     no norm and used GroupNorm)."""
@@ -144,8 +152,11 @@ def test_version_1_and_2_artifacts_still_load(data_dir: Path, tmp_path: Path,
     cfg = json.loads((tmp_path / "config.json").read_text())
     old = {k: v for k, v in cfg.items() if k not in OLDER_DEFAULTS}
     (tmp_path / "config.json").write_text(json.dumps(old))
-    old_artifact(tmp_path, {"objects", "res", "latent", "compositional", "enc_res"}
-                 | ({"norm"} if version == 2 else set()))  # fmt: skip
+    old_artifact(
+        tmp_path,
+        {"objects", "res", "latent", "compositional", "enc_res"}
+        | ({"norm"} if version == 2 else set()),
+    )
     model, _, epoch = load_checkpoint(tmp_path, "last")
     assert epoch == 1 and model.decoder.field.lat.out_features == cfg["width"]
     assert type(model.encoder.cnn).__name__ == "ResNet18" and model.encoder.pool == "mean"
@@ -157,28 +168,34 @@ def test_the_encoder_loads_from_its_stored_arguments(data_dir: Path, tmp_path: P
     artifacts' model.json; the loader builds the encoder from there, not from config.json."""
     from nerfrl.models.train import load_checkpoint
 
-    pretrain.run(tiny(encoder="image", epochs=1, hidden=24, **CONVNET), {"data": data_dir},
-                 tmp_path)  # fmt: skip
+    pretrain.run(
+        tiny(encoder="image", epochs=1, hidden=24, **CONVNET), {"data": data_dir}, tmp_path
+    )
     cfg = json.loads((tmp_path / "config.json").read_text())
     (tmp_path / "config.json").write_text(json.dumps({**cfg, "hidden": 99, "keypoints": 4}))
     model = load_checkpoint(tmp_path, "last")[0]
     assert model.encoder.g[-1].out_features == 24 and model.encoder.kp is None
 
 
-def test_posed_artifacts_load_with_the_frame_they_trained_in(data_dir: Path,
-                                                             tmp_path: Path) -> None:  # fmt: skip
+def test_posed_artifacts_load_with_the_frame_they_trained_in(
+    data_dir: Path, tmp_path: Path
+) -> None:
     """Posed fields read points in the frame stretched over the box; versions 6-8 (no
     `pose_frame`, but `hierarchical`, in config.json) and version 9's `pose_frame = "iso"` read
     the unstretched one."""
     from nerfrl.models.train import load_checkpoint
 
-    pretrain.run(tiny(encoder="image", epochs=1, pose=True, **CONVNET), {"data": data_dir},
-                 tmp_path)  # fmt: skip
+    pretrain.run(
+        tiny(encoder="image", epochs=1, pose=True, **CONVNET), {"data": data_dir}, tmp_path
+    )
     cfg = json.loads((tmp_path / "config.json").read_text())
     stretched = {}
-    versions = {"now": {}, "v6-8": {"hierarchical": False},
-                "v9 box": {"hierarchical": False, "pose_frame": "box"},
-                "v9 iso": {"hierarchical": False, "pose_frame": "iso"}}  # fmt: skip
+    versions = {
+        "now": {},
+        "v6-8": {"hierarchical": False},
+        "v9 box": {"hierarchical": False, "pose_frame": "box"},
+        "v9 iso": {"hierarchical": False, "pose_frame": "iso"},
+    }
     for name, extra in versions.items():
         (tmp_path / "config.json").write_text(json.dumps({**cfg, **extra}))
         stretched[name] = load_checkpoint(tmp_path, "last")[0].decoder.field.stretch
@@ -195,8 +212,18 @@ def test_a_step_budget_gives_the_same_weights_on_a_quiet_and_a_busy_machine(
 ) -> None:
     """The budget is steps, and nothing the clock says shapes the weights: the same config
     trained once alone and once beside a busy core gives identical checkpoints and reports."""
-    cfg = tiny(encoder="image", epochs=4, steps=5, checkpoints=(1, 2), batch=2, warmup=2,
-               lr_final=0.1, ema=0.5, report_every=2, **CONVNET)  # fmt: skip
+    cfg = tiny(
+        encoder="image",
+        epochs=4,
+        steps=5,
+        checkpoints=(1, 2),
+        batch=2,
+        warmup=2,
+        lr_final=0.1,
+        ema=0.5,
+        report_every=2,
+        **CONVNET,
+    )
     metrics = pretrain.run(cfg, {"data": data_dir}, tmp_path / "quiet")
     busy = _spin()
     try:
@@ -204,12 +231,16 @@ def test_a_step_budget_gives_the_same_weights_on_a_quiet_and_a_busy_machine(
     finally:
         busy.kill()
     assert metrics["steps"] == 5  # stopped inside epoch 3 of 4 (2 steps an epoch)
-    quiet_idx, busy_idx = (json.loads((tmp_path / d / "checkpoints" / "index.json").read_text())
-                           for d in ("quiet", "busy"))  # fmt: skip
+    quiet_idx, busy_idx = (
+        json.loads((tmp_path / d / "checkpoints" / "index.json").read_text())
+        for d in ("quiet", "busy")
+    )
     assert quiet_idx["epochs"] == busy_idx["epochs"] == [1, 2, 3]
     for e in quiet_idx["epochs"]:
-        a, b = (torch.load(tmp_path / d / "checkpoints" / f"epoch_{e:04d}.pt")["model"]
-                for d in ("quiet", "busy"))  # fmt: skip
+        a, b = (
+            torch.load(tmp_path / d / "checkpoints" / f"epoch_{e:04d}.pt")["model"]
+            for d in ("quiet", "busy")
+        )
         assert a.keys() == b.keys() and all(torch.equal(a[k], b[k]) for k in a)
 
     def untimed(d: str) -> list[dict]:

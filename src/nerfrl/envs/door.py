@@ -50,8 +50,10 @@ class DoorEnv(NerfrlEnv):
 
     def _body_xml(self, shape: np.ndarray) -> str:
         hx, hz, hw, hh, hd = shape
-        handle = (f'<geom name="handle" type="box" size="{hw / 2:.6g} {hd / 2:.6g} {hh / 2:.6g}" '
-                  f'pos="{hx:.6g} {FACE_Y - hd / 2:.6g} {hz:.6g}" rgba=".15 .3 .9 1" {STIFF}/>')
+        handle = (
+            f'<geom name="handle" type="box" size="{hw / 2:.6g} {hd / 2:.6g} {hh / 2:.6g}" '
+            f'pos="{hx:.6g} {FACE_Y - hd / 2:.6g} {hz:.6g}" rgba=".15 .3 .9 1" {STIFF}/>'
+        )
         if "handle" in self.objects:  # an object of its own: a body welded to the door
             handle = f'<body name="handle">{handle}</body>'
         return f"""
@@ -98,8 +100,9 @@ class DoorEnv(NerfrlEnv):
         self.blocked = False
 
     def _apply_action(self, delta: np.ndarray) -> None:
-        self.blocked = not self.move_mocap(delta, self.pusher_lo, self.pusher_hi,
-                                           self.pusher_geoms, tol=0.008)
+        self.blocked = not self.move_mocap(
+            delta, self.pusher_lo, self.pusher_hi, self.pusher_geoms, tol=0.008
+        )
 
     def _success(self) -> bool:
         return self.opening >= OPEN_THRESHOLD
@@ -113,8 +116,15 @@ class DoorEnv(NerfrlEnv):
     def _keypoints(self) -> np.ndarray:
         c, h = self.handle_box()
         front = c - [0.0, h[1], 0.0]
-        return np.stack([front, front + [-h[0], 0.0, h[2]], front + [h[0], 0.0, -h[2]],
-                         [self.opening, FACE_Y, DOOR_Z], self.data.mocap_pos[0]])
+        return np.stack(
+            [
+                front,
+                front + [-h[0], 0.0, h[2]],
+                front + [h[0], 0.0, -h[2]],
+                [self.opening, FACE_Y, DOOR_Z],
+                self.data.mocap_pos[0],
+            ]
+        )
 
     def _state(self) -> np.ndarray:
         return np.concatenate([self.data.mocap_pos[0], [self.opening]])
@@ -124,9 +134,15 @@ class DoorEnv(NerfrlEnv):
         """What each object's latent should know: the door its opening and handle, the pusher
         its position (state [N, 4], keypoints [N, 5, 3] as collected)."""
         handle = keypoints[:, 0]
-        return {"door": {"opening": state[:, 3], "handle_x": handle[:, 0],
-                         "handle_y": handle[:, 1], "handle_z": handle[:, 2]},
-                "pusher": {"x": state[:, 0], "y": state[:, 1], "z": state[:, 2]}}
+        return {
+            "door": {
+                "opening": state[:, 3],
+                "handle_x": handle[:, 0],
+                "handle_y": handle[:, 1],
+                "handle_z": handle[:, 2],
+            },
+            "pusher": {"x": state[:, 0], "y": state[:, 1], "z": state[:, 2]},
+        }
 
     def oracle_action(self) -> np.ndarray:
         """Back off in front of the handle, line up beside its left face, push it in +x."""

@@ -22,6 +22,8 @@ class DoorPartsEnv(DoorEnv):
         """door's targets, the handle's moved from the door's latent to its own."""
         targets = DoorEnv.probe_targets(state, keypoints)
         door = targets["door"]
-        return {"door": {"opening": door["opening"]},
-                "handle": {axis: door[f"handle_{axis}"] for axis in "xyz"},
-                "pusher": targets["pusher"]}
+        return {
+            "door": {"opening": door["opening"]},
+            "handle": {axis: door[f"handle_{axis}"] for axis in "xyz"},
+            "pusher": targets["pusher"],
+        }

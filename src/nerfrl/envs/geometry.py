@@ -109,13 +109,17 @@ def _primitive(kind: str, size: np.ndarray, model: mujoco.MjModel, geom: int) ->
     if kind == "cylinder":
         return trimesh.creation.cylinder(radius=size[0], height=2 * size[1], sections=SECTIONS)
     if kind == "capsule":
-        return trimesh.creation.capsule(height=2 * size[1], radius=size[0],
-                                        count=[SECTIONS // 2, SECTIONS])
+        return trimesh.creation.capsule(
+            height=2 * size[1], radius=size[0], count=[SECTIONS // 2, SECTIONS]
+        )
     mesh_id = model.geom_dataid[geom]
     v0, nv = model.mesh_vertadr[mesh_id], model.mesh_vertnum[mesh_id]
     f0, nf = model.mesh_faceadr[mesh_id], model.mesh_facenum[mesh_id]
-    return trimesh.Trimesh(model.mesh_vert[v0:v0 + nv].astype(np.float64),
-                           model.mesh_face[f0:f0 + nf], process=False)
+    return trimesh.Trimesh(
+        model.mesh_vert[v0 : v0 + nv].astype(np.float64),
+        model.mesh_face[f0 : f0 + nf],
+        process=False,
+    )
 
 
 def part_of(model: mujoco.MjModel, data: mujoco.MjData, geom: int) -> Part:
@@ -144,9 +148,16 @@ def rendered(model: mujoco.MjModel) -> np.ndarray:
 def object_geometry(env: NerfrlEnv) -> dict[str, ObjectGeometry]:
     """Each object's rendered geoms as they stand now, keyed (and ordered) by `env.objects`."""
     drawn = rendered(env.model)
-    return {obj: ObjectGeometry(obj, tuple(part_of(env.model, env.data, int(g))
-                                           for g in np.flatnonzero(env.geoms_of(obj) & drawn)))
-            for obj in env.objects}  # fmt: skip
+    return {
+        obj: ObjectGeometry(
+            obj,
+            tuple(
+                part_of(env.model, env.data, int(g))
+                for g in np.flatnonzero(env.geoms_of(obj) & drawn)
+            ),
+        )
+        for obj in env.objects
+    }
 
 
 def occluder_geometry(env: NerfrlEnv) -> ObjectGeometry:
@@ -154,17 +165,18 @@ def occluder_geometry(env: NerfrlEnv) -> ObjectGeometry:
     left out: infinite, they have no mesh, and every camera looks down on them."""
     m = env.model
     free = (env.geom_obj < 0) & rendered(m) & (m.geom_type != mujoco.mjtGeom.mjGEOM_PLANE)
-    return ObjectGeometry("occluders", tuple(part_of(m, env.data, int(g))
-                                             for g in np.flatnonzero(free)))
+    return ObjectGeometry(
+        "occluders", tuple(part_of(m, env.data, int(g)) for g in np.flatnonzero(free))
+    )
 
 
-def sample_geometry(env: NerfrlEnv, shape_params: np.ndarray, state: np.ndarray,
-                    keypoints: np.ndarray) -> dict[str, ObjectGeometry]:
+def sample_geometry(
+    env: NerfrlEnv, shape_params: np.ndarray, state: np.ndarray, keypoints: np.ndarray
+) -> dict[str, ObjectGeometry]:
     """Ground truth of one recorded sample (a dataset's `shape_params`, `state`, `keypoints`
     rows): `env` is rebuilt and posed as it was when the sample was rendered."""
     env.restore(shape_params, state, keypoints)
     return object_geometry(env)
-
 
 
 def merged(geo: dict[str, ObjectGeometry]) -> dict[str, ObjectGeometry]:

@@ -41,8 +41,16 @@ class MugEnv(NerfrlEnv):
     n_keypoints: ClassVar[int] = 4
     state_dim: ClassVar[int] = 3
     shape_dim: ClassVar[int] = 8
-    default_shape: ClassVar[tuple[float, ...]] = (0.09, 0.0375, 0.035, 0.045, 0.0, 0.08, 0.17,
-                                                  0.0055)
+    default_shape: ClassVar[tuple[float, ...]] = (
+        0.09,
+        0.0375,
+        0.035,
+        0.045,
+        0.0,
+        0.08,
+        0.17,
+        0.0055,
+    )
     camera_target: ClassVar[tuple[float, float, float]] = (-0.03, -0.01, 0.13)
     camera_radius: ClassVar[float] = 0.45
     timestep: ClassVar[float] = 0.004  # only the virtual drop is simulated
@@ -63,7 +71,8 @@ class MugEnv(NerfrlEnv):
             f'<geom type="box" size="{WALL / 2} {seg:.6g} {h / 2:.6g}" '
             f'pos="{_f((r - WALL / 2) * np.array([np.cos(a), np.sin(a), 0.0]))}" '
             f'euler="0 0 {a:.6g}" {MUG_GEOM}/>'
-            for a in 2 * np.pi * np.arange(RING) / RING)
+            for a in 2 * np.pi * np.arange(RING) / RING
+        )
         bar_x, bar_half = (r - WALL + r + reach) / 2, (reach + WALL) / 2
         post = np.array([*HOOK_XY, pz])
         tip = post + pl * POLE_DIR
@@ -92,8 +101,9 @@ class MugEnv(NerfrlEnv):
     def _on_build(self) -> None:
         self.mug_geoms = self.geoms_of("mug")
         self.mug_body = self.model.body("mug").id
-        self.ground_geoms = np.isin(np.arange(self.model.ngeom),
-                                    [self.model.geom("floor").id, self.model.geom("base").id])
+        self.ground_geoms = np.isin(
+            np.arange(self.model.ngeom), [self.model.geom("floor").id, self.model.geom("base").id]
+        )
         self.drop_data = mujoco.MjData(self.model)
 
     # --- geometry -------------------------------------------------------------------------
@@ -167,8 +177,12 @@ class MugEnv(NerfrlEnv):
             return False
         _, tip = self.pole()
         hook_r = max(POST_R, self.shape_params[7]) + 0.005
-        if (p[0] + r + reach + HT < HOOK_XY[0] - hook_r or p[0] - r > HOOK_XY[0] + hook_r
-                or p[1] + r < tip[1] - hook_r or p[1] - r > HOOK_XY[1] + hook_r):
+        if (
+            p[0] + r + reach + HT < HOOK_XY[0] - hook_r
+            or p[0] - r > HOOK_XY[0] + hook_r
+            or p[1] + r < tip[1] - hook_r
+            or p[1] - r > HOOK_XY[1] + hook_r
+        ):
             return False
         m, dd = self.model, self.drop_data
         dd.qpos[:] = self.data.qpos
@@ -186,8 +200,9 @@ class MugEnv(NerfrlEnv):
                 if k >= 25 and np.abs(dd.qvel).max() < 1e-3:
                     break  # at rest
         con = dd.contact
-        on_ground = ((self.mug_geoms[con.geom1] & self.ground_geoms[con.geom2])
-                     | (self.mug_geoms[con.geom2] & self.ground_geoms[con.geom1]))
+        on_ground = (self.mug_geoms[con.geom1] & self.ground_geoms[con.geom2]) | (
+            self.mug_geoms[con.geom2] & self.ground_geoms[con.geom1]
+        )
         return not bool(on_ground.any())
 
     def _handle_z(self, d: mujoco.MjData) -> float:
@@ -199,9 +214,11 @@ class MugEnv(NerfrlEnv):
         return self._hangs
 
     def _keypoints(self) -> np.ndarray:
+        """Mug centre, the handle opening's centre (what must go onto the pole), the handle's
+        outer point (with the opening: the reach) and the pole tip."""
         p = self.mug_pos
-        h, r, reach, _, zc = self.shape_params[:5]
-        return np.stack([p, p + [0.0, 0.0, h / 2], p + [r + reach, 0.0, zc], self.pole()[1]])
+        r, reach, _, zc = self.shape_params[1:5]
+        return np.stack([p, p + self.opening_offset(), p + [r + reach, 0.0, zc], self.pole()[1]])
 
     def _state(self) -> np.ndarray:
         return self.mug_pos
@@ -211,8 +228,10 @@ class MugEnv(NerfrlEnv):
         """The mug's position; the hook's pole tip (keypoint 3), which the report skips when the
         hook does not move across the dataset."""
         tip = keypoints[:, 3]
-        return {"mug": {"x": state[:, 0], "y": state[:, 1], "z": state[:, 2]},
-                "hook": {"tip_x": tip[:, 0], "tip_y": tip[:, 1], "tip_z": tip[:, 2]}}
+        return {
+            "mug": {"x": state[:, 0], "y": state[:, 1], "z": state[:, 2]},
+            "hook": {"tip_x": tip[:, 0], "tip_y": tip[:, 1], "tip_z": tip[:, 2]},
+        }
 
     def oracle_action(self) -> np.ndarray:
         """Get in front of the pole tip, line the handle opening up with the pole, slide on."""
@@ -224,8 +243,11 @@ class MugEnv(NerfrlEnv):
         off_line = np.linalg.norm(rel - (rel @ POLE_DIR) * POLE_DIR)
         s = (post[1] - p[1]) / np.cos(TILT)  # pole coordinate at the handle's y
         q = post + s * POLE_DIR - (p + self.opening_offset())
-        threaded = (0.0 <= s <= pl and abs(q[0]) < (reach - HT) / 2 - pr - 0.001
-                    and abs(q[2]) < hh / 2 - HT - pr - 0.001)
+        threaded = (
+            0.0 <= s <= pl
+            and abs(q[0]) < (reach - HT) / 2 - pr - 0.001
+            and abs(q[2]) < hh / 2 - HT - pr - 0.001
+        )
         clear_y = tip[1] - r - pr - 0.01
         if threaded or off_line < 0.003:
             goal = target

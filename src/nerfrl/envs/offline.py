@@ -81,5 +81,9 @@ def door_samples(env, rng: np.random.Generator, count: int) -> Sampler:
                 break
 
 
-SAMPLERS = {"mug": mug_samples, "push": push_samples, "door": door_samples,
-            "door-parts": door_samples}
+SAMPLERS = {
+    "mug": mug_samples,
+    "push": push_samples,
+    "door": door_samples,
+    "door-parts": door_samples,
+}

@@ -61,8 +61,8 @@ class PushEnv(NerfrlEnv):
     def set_config(self, box_xy: np.ndarray, yaw: float, pusher_xy: np.ndarray) -> None:
         """Place box (resting on the table) and pusher."""
         q = self.box_qpos
-        self.data.qpos[q:q + 3] = [box_xy[0], box_xy[1], self.shape_params[2] / 2]
-        self.data.qpos[q + 3:q + 7] = [np.cos(yaw / 2), 0.0, 0.0, np.sin(yaw / 2)]
+        self.data.qpos[q : q + 3] = [box_xy[0], box_xy[1], self.shape_params[2] / 2]
+        self.data.qpos[q + 3 : q + 7] = [np.cos(yaw / 2), 0.0, 0.0, np.sin(yaw / 2)]
         self.data.qvel[:] = 0.0
         self.data.mocap_pos[0, :2] = pusher_xy
         mujoco.mj_forward(self.model, self.data)
@@ -79,8 +79,8 @@ class PushEnv(NerfrlEnv):
         """The box's full pose: pushing tilts and lifts it a little, so its centre comes from the
         corner keypoints (the state holds only its xy) and its quaternion from the state."""
         q = self.box_qpos
-        self.data.qpos[q:q + 3] = keypoints[:8].mean(0)
-        self.data.qpos[q + 3:q + 7] = state[4:8] / np.linalg.norm(state[4:8])
+        self.data.qpos[q : q + 3] = keypoints[:8].mean(0)
+        self.data.qpos[q + 3 : q + 7] = state[4:8] / np.linalg.norm(state[4:8])
         self.data.qvel[:] = 0.0
         self.data.mocap_pos[0] = keypoints[8]
 
@@ -101,14 +101,16 @@ class PushEnv(NerfrlEnv):
 
     def _keypoints(self) -> np.ndarray:
         d = self.data
-        corners = box_corners(d.xpos[self.box_body], d.xmat[self.box_body].reshape(3, 3),
-                              self.shape_params[:3] / 2)
+        corners = box_corners(
+            d.xpos[self.box_body], d.xmat[self.box_body].reshape(3, 3), self.shape_params[:3] / 2
+        )
         return np.concatenate([corners, d.mocap_pos[:1]])
 
     def _state(self) -> np.ndarray:
         d = self.data
-        return np.concatenate([d.mocap_pos[0, :2], d.xpos[self.box_body, :2],
-                               d.xquat[self.box_body]])
+        return np.concatenate(
+            [d.mocap_pos[0, :2], d.xpos[self.box_body, :2], d.xquat[self.box_body]]
+        )
 
     @staticmethod
     def probe_targets(state: np.ndarray, keypoints: np.ndarray) -> dict[str, dict[str, np.ndarray]]:
@@ -116,9 +118,15 @@ class PushEnv(NerfrlEnv):
         same turned by 180 degrees). state [N, 8]: pusher xy, box xy, box quaternion (w x y z)."""
         w, x, y, z = state[:, 4], state[:, 5], state[:, 6], state[:, 7]
         yaw = np.arctan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z))
-        return {"pusher": {"x": state[:, 0], "y": state[:, 1]},
-                "box": {"x": state[:, 2], "y": state[:, 3], "cos2yaw": np.cos(2 * yaw),
-                        "sin2yaw": np.sin(2 * yaw)}}
+        return {
+            "pusher": {"x": state[:, 0], "y": state[:, 1]},
+            "box": {
+                "x": state[:, 2],
+                "y": state[:, 3],
+                "cos2yaw": np.cos(2 * yaw),
+                "sin2yaw": np.sin(2 * yaw),
+            },
+        }
 
     def oracle_action(self) -> np.ndarray:
         """Get behind the box (going around it), then push it through its centre to the goal."""

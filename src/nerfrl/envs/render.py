@@ -51,11 +51,14 @@ class MultiViewRenderer:
         self._model, self._cam_ids, self._geom_obj = model, list(cam_ids), geom_obj
         rows, cols, bh, bw = tile_grid(len(cam_ids), self.height, self.width)
         if model.vis.global_.offheight < bh or model.vis.global_.offwidth < bw:
-            raise ValueError(f"offscreen buffer {model.vis.global_.offwidth}x"
-                             f"{model.vis.global_.offheight} smaller than tiles {bw}x{bh}")
+            raise ValueError(
+                f"offscreen buffer {model.vis.global_.offwidth}x"
+                f"{model.vis.global_.offheight} smaller than tiles {bw}x{bh}"
+            )
         self._viewports = [
-            mujoco.MjrRect((i % cols) * self.width, (i // cols) * self.height,
-                           self.width, self.height)
+            mujoco.MjrRect(
+                (i % cols) * self.width, (i // cols) * self.height, self.width, self.height
+            )
             for i in range(len(cam_ids))
         ]
         self._full = mujoco.MjrRect(0, 0, bw, bh)
@@ -81,8 +84,9 @@ class MultiViewRenderer:
         self._cam.type = mujoco.mjtCamera.mjCAMERA_FIXED
         for cam_id, viewport in zip(self._cam_ids, self._viewports, strict=True):
             self._cam.fixedcamid = cam_id
-            mujoco.mjv_updateScene(self._model, data, self._opt, None, self._cam,
-                                   mujoco.mjtCatBit.mjCAT_ALL, scene)
+            mujoco.mjv_updateScene(
+                self._model, data, self._opt, None, self._cam, mujoco.mjtCatBit.mjCAT_ALL, scene
+            )
             if segment and self._lut is None:
                 self._lut = self._segment_lut()
                 self._lut_u8 = np.full(256, -1, np.int8)
@@ -91,7 +95,7 @@ class MultiViewRenderer:
         mujoco.mjr_readPixels(self._rgb, None, self._full, con)
         tiles = np.empty((len(self._cam_ids), self.height, self.width, 3), np.uint8)
         for i, vp in enumerate(self._viewports):
-            tile = self._rgb[vp.bottom:vp.bottom + self.height, vp.left:vp.left + self.width]
+            tile = self._rgb[vp.bottom : vp.bottom + self.height, vp.left : vp.left + self.width]
             tiles[i] = tile[::-1]  # OpenGL rows are bottom-up; row 0 of the image is the top
         return tiles
 
@@ -127,8 +131,10 @@ class MultiViewRenderer:
 
     def __getstate__(self) -> dict:
         """GL objects never travel: the copy makes its own context on first render."""
-        return {"size": (self.height, self.width, self.n_objects),
-                "model": (self._model, self._cam_ids, self._geom_obj)}
+        return {
+            "size": (self.height, self.width, self.n_objects),
+            "model": (self._model, self._cam_ids, self._geom_obj),
+        }
 
     def __setstate__(self, state: dict) -> None:
         self.__init__(*state["size"])

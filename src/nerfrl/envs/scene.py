@@ -27,7 +27,10 @@ OBS_KEYS = ("images", "masks", "cameras", "keypoints", "state")
 
 
 def camera_poses(
-    views: int, target: np.ndarray, radius: float, perturbed: bool = False,
+    views: int,
+    target: np.ndarray,
+    radius: float,
+    perturbed: bool = False,
     azimuths: tuple[float, float] = (0.0, 360.0),
 ) -> list[tuple[np.ndarray, np.ndarray]]:
     """(position, xyaxes [6]) of `views` cameras looking at `target`.
@@ -53,8 +56,13 @@ def camera_poses(
     return poses
 
 
-def cameras_xml(views: int, target: np.ndarray, radius: float, perturbed_views: bool,
-                azimuths: tuple[float, float]) -> str:
+def cameras_xml(
+    views: int,
+    target: np.ndarray,
+    radius: float,
+    perturbed_views: bool,
+    azimuths: tuple[float, float],
+) -> str:
     """<camera> elements: `views` standard ones, then (optionally) `views` perturbed ones."""
     poses = camera_poses(views, target, radius, azimuths=azimuths)
     if perturbed_views:
@@ -70,10 +78,12 @@ def visual_xml(n_tiles: int, height: int, width: int) -> str:
     64 px a 16-sided cylinder looks round; fine meshes tripled the mug's render time), and an
     offscreen buffer big enough for the tiles."""
     _, _, bh, bw = tile_grid(n_tiles, height, width)
-    return (f'<visual><quality shadowsize="0" offsamples="0" numslices="16" numstacks="4" '
-            f'numquads="1"/>'
-            f'<global offwidth="{max(bw, 64)}" offheight="{max(bh, 64)}"/>'
-            f'<headlight ambient=".4 .4 .4" diffuse=".6 .6 .6"/></visual>')
+    return (
+        f'<visual><quality shadowsize="0" offsamples="0" numslices="16" numstacks="4" '
+        f'numquads="1"/>'
+        f'<global offwidth="{max(bw, 64)}" offheight="{max(bh, 64)}"/>'
+        f'<headlight ambient=".4 .4 .4" diffuse=".6 .6 .6"/></visual>'
+    )
 
 
 def camera_matrices(
@@ -95,9 +105,18 @@ def camera_matrices(
     return out.astype(np.float32)
 
 
-def scene_xml(body: str, *, n_views: int, height: int, width: int, target: np.ndarray,
-              radius: float, perturbed_views: bool, timestep: float,
-              azimuths: tuple[float, float]) -> str:
+def scene_xml(
+    body: str,
+    *,
+    n_views: int,
+    height: int,
+    width: int,
+    target: np.ndarray,
+    radius: float,
+    perturbed_views: bool,
+    timestep: float,
+    azimuths: tuple[float, float],
+) -> str:
     """Full MJCF around a task's worldbody content `body`."""
     n_tiles = n_views * (2 if perturbed_views else 1)
     return f"""<mujoco model="nerfrl">
@@ -151,9 +170,16 @@ class NerfrlEnv(gym.Env, metaclass=abc.ABCMeta):
     camera_azimuths: ClassVar[tuple[float, float]] = (0.0, 360.0)
     timestep: ClassVar[float] = 0.002
 
-    def __init__(self, *, views: int = 4, res: int | tuple[int, int] = 64,
-                 single_shape: bool = False, perturbed_views: bool = False,
-                 render_mode: str | None = None, observe: tuple[str, ...] = OBS_KEYS) -> None:
+    def __init__(
+        self,
+        *,
+        views: int = 4,
+        res: int | tuple[int, int] = 64,
+        single_shape: bool = False,
+        perturbed_views: bool = False,
+        render_mode: str | None = None,
+        observe: tuple[str, ...] = OBS_KEYS,
+    ) -> None:
         if views < 1:
             raise ValueError(f"views must be >= 1, got {views}")
         if render_mode not in (None, "rgb_array"):
@@ -186,11 +212,17 @@ class NerfrlEnv(gym.Env, metaclass=abc.ABCMeta):
     def build(self, shape_params: np.ndarray) -> None:
         """(Re)compile the model for these shape parameters and point the renderer at it."""
         self.shape_params = np.asarray(shape_params, np.float64)
-        xml = scene_xml(self._body_xml(self.shape_params), n_views=self.views,
-                        height=self.height, width=self.width,
-                        target=np.asarray(self.camera_target), radius=self.camera_radius,
-                        perturbed_views=self.perturbed_views, timestep=self.timestep,
-                        azimuths=self.camera_azimuths)
+        xml = scene_xml(
+            self._body_xml(self.shape_params),
+            n_views=self.views,
+            height=self.height,
+            width=self.width,
+            target=np.asarray(self.camera_target),
+            radius=self.camera_radius,
+            perturbed_views=self.perturbed_views,
+            timestep=self.timestep,
+            azimuths=self.camera_azimuths,
+        )
         self.model = mujoco.MjModel.from_xml_string(xml)
         self.data = mujoco.MjData(self.model)
         self.cam_ids = [self.model.camera(f"view{i}").id for i in range(self.n_cams)]
@@ -198,8 +230,7 @@ class NerfrlEnv(gym.Env, metaclass=abc.ABCMeta):
         self.renderer.set_model(self.model, self.cam_ids, self.geom_obj)
         self._on_build()
         mujoco.mj_forward(self.model, self.data)
-        self.cameras = camera_matrices(self.model, self.data, self.cam_ids, self.height,
-                                       self.width)
+        self.cameras = camera_matrices(self.model, self.data, self.cam_ids, self.height, self.width)
 
     def _geom_objects(self) -> np.ndarray:
         """Object index per geom: the object named by the geom's nearest body (itself or an
@@ -246,8 +277,10 @@ class NerfrlEnv(gym.Env, metaclass=abc.ABCMeta):
         return self._obs(), float(success), terminated, truncated, self._info(success)
 
     def _info(self, success: bool | None = None) -> dict[str, Any]:
-        return {"success": bool(self._success() if success is None else success),
-                "shape_params": self.shape_params.astype(np.float32)}
+        return {
+            "success": bool(self._success() if success is None else success),
+            "shape_params": self.shape_params.astype(np.float32),
+        }
 
     def _obs(self) -> dict[str, np.ndarray]:
         obs: dict[str, np.ndarray] = {}
@@ -285,8 +318,16 @@ class NerfrlEnv(gym.Env, metaclass=abc.ABCMeta):
         hit = geom_mask[con.geom1] | geom_mask[con.geom2]
         return float(max(0.0, -con.dist[hit].min())) if hit.any() else 0.0
 
-    def move_mocap(self, delta: np.ndarray, lo: np.ndarray, hi: np.ndarray, geom_mask: np.ndarray,
-                   tol: float, substeps: int = 2, inner: int = 10) -> bool:
+    def move_mocap(
+        self,
+        delta: np.ndarray,
+        lo: np.ndarray,
+        hi: np.ndarray,
+        geom_mask: np.ndarray,
+        tol: float,
+        substeps: int = 2,
+        inner: int = 10,
+    ) -> bool:
         """Translate mocap body 0 by `delta` in `substeps` x `inner` physics steps.
 
         The kinematic agent pushes free objects through contacts; an increment that would push it

@@ -75,15 +75,23 @@ def encoder_kwargs(cfg: ModelConfig, spec: DataSpec) -> dict[str, Any]:
             raise ConfigError(f"curl_view {cfg.curl_view} out of range; valid: 0..{spec.views - 1}")
         kw |= {"views": [cfg.curl_view], "use_masks": False}
     if cfg.encoder == "image":
-        kw |= {"enc_res": cfg.enc_res, "norm": cfg.norm, "cnn": cfg.cnn, "pool": cfg.pool,
-               "hidden": cfg.hidden}
+        kw |= {
+            "enc_res": cfg.enc_res,
+            "norm": cfg.norm,
+            "cnn": cfg.cnn,
+            "pool": cfg.pool,
+            "hidden": cfg.hidden,
+        }
         if cfg.cnn == "convnet":
             kw["cnn_width"] = cfg.cnn_width
         if cfg.merge != "mean":  # a mean encoder has no view count: its arguments name neither
             kw |= {"merge": cfg.merge, "n_views": len(kw.get("views", range(spec.views)))}
     else:
-        kw |= {"workspace": field_box(spec, cfg.field_cube), "grid": cfg.grid,
-               "features": cfg.field_features}
+        kw |= {
+            "workspace": field_box(spec, cfg.field_cube),
+            "grid": cfg.grid,
+            "features": cfg.field_features,
+        }
     return kw
 
 
@@ -112,8 +120,9 @@ class AutoEncoder(nn.Module):
         return self.decoder.loss(self.encoder, batch)
 
 
-def build_model(cfg: ModelConfig, spec: DataSpec,
-                encoder_kw: dict[str, Any] | None = None) -> AutoEncoder:
+def build_model(
+    cfg: ModelConfig, spec: DataSpec, encoder_kw: dict[str, Any] | None = None
+) -> AutoEncoder:
     """Encoder + decoder for a pretrain config on data of `spec`; `encoder_kw`: the encoder's
     stored constructor arguments in place of those `cfg` gives (an artifact's, when loading)."""
     if encoder_kw is None:
@@ -132,6 +141,10 @@ def build_model(cfg: ModelConfig, spec: DataSpec,
 
 
 __all__ = [
-    "AutoEncoder", "build_encoder", "build_model", "encoder_kwargs", "stored_encoder_kwargs",
+    "AutoEncoder",
+    "build_encoder",
+    "build_model",
+    "encoder_kwargs",
+    "stored_encoder_kwargs",
     "validate",
-]  # fmt: skip
+]

@@ -188,10 +188,12 @@ def available_memory() -> int:
 
 def big_bytes(artifact: Path | zarr.Group) -> int:
     """Uncompressed bytes of a dataset's images and masks (what streaming keeps out of RAM)."""
-    g = artifact if isinstance(artifact, zarr.Group) else zarr.open_group(
-        str(data_path(artifact)), mode="r")
-    return sum(int(np.prod(g[k].shape)) * np.dtype(g[k].dtype).itemsize
-               for k in STREAMED if k in g)  # fmt: skip
+    g = (
+        artifact
+        if isinstance(artifact, zarr.Group)
+        else zarr.open_group(str(data_path(artifact)), mode="r")
+    )
+    return sum(int(np.prod(g[k].shape)) * np.dtype(g[k].dtype).itemsize for k in STREAMED if k in g)
 
 
 def choose_loader(loader: str, nbytes: int) -> str:
@@ -218,9 +220,11 @@ def load(artifact: Path, loader: str = "auto", cache_mb: float = 1024) -> Datase
 
     extra: dict[str, Any] = {}
     if spec.perturbed and "perturbed_images" in g:
-        extra = {"perturbed_images": big("perturbed_images"),
-                 "perturbed_masks": big("perturbed_masks", bool),
-                 "perturbed_cameras": np.asarray(g["perturbed_cameras"][:])}  # fmt: skip
+        extra = {
+            "perturbed_images": big("perturbed_images"),
+            "perturbed_masks": big("perturbed_masks", bool),
+            "perturbed_cameras": np.asarray(g["perturbed_cameras"][:]),
+        }
     return Dataset(
         spec=spec,
         images=big("images"),
@@ -387,9 +391,16 @@ def write_synthetic(
     for k, a in arrays.items():
         g.create_array(k, data=a, chunks=(chunk, *a.shape[1:]))
     g.attrs.update(
-        env="spheres", objects=["red", "blue"], views=views, res=[res, res],
-        camera_names=[f"cam{v}" for v in range(views)], convention="P = K [R | t]",
-        workspace=[lo.tolist(), hi.tolist()], single_shape=False, seed=seed, n=n,
+        env="spheres",
+        objects=["red", "blue"],
+        views=views,
+        res=[res, res],
+        camera_names=[f"cam{v}" for v in range(views)],
+        convention="P = K [R | t]",
+        workspace=[lo.tolist(), hi.tolist()],
+        single_shape=False,
+        seed=seed,
+        n=n,
         perturbed_views=perturbed,
-    )  # fmt: skip
+    )
     return Path(path)

@@ -104,8 +104,9 @@ class Extraction:
 
 
 @torch.inference_mode()
-def field_values(field: Decoder, z: Tensor, points: np.ndarray,
-                 chunk: int = 65536) -> tuple[np.ndarray, np.ndarray]:
+def field_values(
+    field: Decoder, z: Tensor, points: np.ndarray, chunk: int = 65536
+) -> tuple[np.ndarray, np.ndarray]:
     """Density sigma [m, P] and colour rgb [m, P, 3] of every latent of z [m, k] at world
     points [P, 3], `chunk` points per call of the decoder's field (`has_field`)."""
 
@@ -131,8 +132,9 @@ def extract_surface(sigma: np.ndarray, grid: Grid, level: float) -> trimesh.Trim
     edge = np.pad(sigma, 1, mode="edge")
     padded = np.where(edge > level, edge - (edge - level) / CAP, 0.0)
     padded[1:-1, 1:-1, 1:-1] = sigma
-    verts, faces, _, _ = marching_cubes(padded, level, spacing=tuple(grid.spacing),
-                                        allow_degenerate=False)
+    verts, faces, _, _ = marching_cubes(
+        padded, level, spacing=tuple(grid.spacing), allow_degenerate=False
+    )
     # skimage winds the faces of a dense inside inwards
     return trimesh.Trimesh(verts + grid.lo - grid.spacing, faces[:, ::-1])
 
@@ -143,17 +145,31 @@ def _status(mesh: trimesh.Trimesh, occupied: np.ndarray) -> tuple[bool, str]:
         return False, "no surface: the density never exceeds the level"
     if not mesh.is_watertight:
         uses = np.bincount(mesh.edges_unique_inverse)
-        return False, (f"not closed: {int((uses == 1).sum())} edges bound one face, "
-                       f"{int((uses > 2).sum())} more than two")
-    faces = [occupied[0], occupied[-1], occupied[:, 0], occupied[:, -1], occupied[..., 0],
-             occupied[..., -1]]
+        return False, (
+            f"not closed: {int((uses == 1).sum())} edges bound one face, "
+            f"{int((uses > 2).sum())} more than two"
+        )
+    faces = [
+        occupied[0],
+        occupied[-1],
+        occupied[:, 0],
+        occupied[:, -1],
+        occupied[..., 0],
+        occupied[..., -1],
+    ]
     if any(f.any() for f in faces):
         return True, "closed; capped where it meets the workspace boundary"
     return True, "closed"
 
 
-def extract(field: Decoder, z: Tensor, objects: Sequence[str], res: int = 64,
-            level: float | None = None, chunk: int = 65536) -> Extraction:
+def extract(
+    field: Decoder,
+    z: Tensor,
+    objects: Sequence[str],
+    res: int = 64,
+    level: float | None = None,
+    chunk: int = 65536,
+) -> Extraction:
     """Surfaces of one sample's latents z [m, k] (named `objects`, in latent order) on a res^3
     grid over the field's box, at `level` (default: the grid's ln 2 / h). Vertex colours are the
     field's rgb there (the composed colour for the composed scene)."""
@@ -173,7 +189,7 @@ def extract(field: Decoder, z: Tensor, objects: Sequence[str], res: int = 64,
             continue
         verts = np.clip(mesh.vertices, grid.lo, grid.hi)
         if j < len(objects):  # an object's colour needs only its own latent
-            rgb = field_values(field, z[j:j + 1], verts, chunk)[1][0]
+            rgb = field_values(field, z[j : j + 1], verts, chunk)[1][0]
         else:
             s_v, rgb_v = field_values(field, z, verts, chunk)
             rgb = nerf.compose(torch.from_numpy(s_v), torch.from_numpy(rgb_v))[1].numpy()
@@ -183,8 +199,9 @@ def extract(field: Decoder, z: Tensor, objects: Sequence[str], res: int = 64,
     return Extraction(grid, level, dict(zip(objects, surfaces[:-1], strict=True)), surfaces[-1])
 
 
-def solid_centroid(solid: Solid, lo: np.ndarray, hi: np.ndarray,
-                   points: int = 2**16) -> np.ndarray | None:
+def solid_centroid(
+    solid: Solid, lo: np.ndarray, hi: np.ndarray, points: int = 2**16
+) -> np.ndarray | None:
     """Volume centroid [3] of the part of `solid` inside the box lo..hi, from `points` Sobol
     points over its bounds (a regular grid aliases thin parts: at 64 cells a hook's 5 mm pole
     moved its centroid by 2-6 mm, Sobol points stay within 0.5 mm); None when none of it is
@@ -206,8 +223,9 @@ def _centroid(surface: Surface, grid: Grid) -> np.ndarray | None:
     return grid.points[occupied].mean(0) if occupied.any() else None
 
 
-def object_metrics(surface: Surface, truth: Solid, grid: Grid, samples: int = 20000,
-                   seed: int = 0) -> dict[str, float]:
+def object_metrics(
+    surface: Surface, truth: Solid, grid: Grid, samples: int = 20000, seed: int = 0
+) -> dict[str, float]:
     """iou (occupied grid points vs points inside the truth), chamfer_mm (mean of the two mean
     nearest-neighbour distances between surface samples, truth restricted to the box) and
     centroid_mm (volume centroids). No surface: IoU 0 (it is defined: nothing was found),
@@ -226,8 +244,11 @@ def object_metrics(surface: Surface, truth: Solid, grid: Grid, samples: int = 20
     found_pts = trimesh.sample.sample_surface(surface.mesh, samples, seed=seed)[0]
     there = cKDTree(true_pts).query(found_pts)[0].mean()
     back = cKDTree(found_pts).query(true_pts)[0].mean()
-    return {"iou": iou, "chamfer_mm": float(500.0 * (there + back)),
-            "centroid_mm": float(1000.0 * np.linalg.norm(found_c - true_c))}
+    return {
+        "iou": iou,
+        "chamfer_mm": float(500.0 * (there + back)),
+        "centroid_mm": float(1000.0 * np.linalg.norm(found_c - true_c)),
+    }
 
 
 def _mean(values: Sequence[float]) -> float:
@@ -236,9 +257,15 @@ def _mean(values: Sequence[float]) -> float:
     return float(np.mean(finite)) if finite else float("nan")
 
 
-def geometry_report(field: Decoder, latents: Tensor, scenes: Sequence[Mapping[str, Solid]],
-                    objects: Sequence[str], res: int = 64, level: float | None = None,
-                    samples: int = 20000) -> dict[str, float]:
+def geometry_report(
+    field: Decoder,
+    latents: Tensor,
+    scenes: Sequence[Mapping[str, Solid]],
+    objects: Sequence[str],
+    res: int = 64,
+    level: float | None = None,
+    samples: int = 20000,
+) -> dict[str, float]:
     """Geometric accuracy over held-out samples: latents [N, m, k] and each sample's ground truth
     (object name -> Solid; a global latent is scored against one solid of all objects).
 
@@ -271,12 +298,23 @@ def write_meshes(extraction: Extraction, out_dir: Path) -> dict[str, dict[str, o
         files = [] if s.mesh.is_empty else [f"{name}.ply", f"{name}.glb"]
         for f in files:
             s.mesh.export(out_dir / f)
-        listing[name] = {"files": files, "faces": len(s.mesh.faces),
-                         "watertight": s.watertight, "note": s.note}
+        listing[name] = {
+            "files": files,
+            "faces": len(s.mesh.faces),
+            "watertight": s.watertight,
+            "note": s.note,
+        }
     g = extraction.grid
-    (out_dir / "meshes.json").write_text(json.dumps(
-        {"level": extraction.level, "grid": {"lo": g.lo.tolist(), "hi": g.hi.tolist(),
-                                              "res": g.res}, "meshes": listing}, indent=1))
+    (out_dir / "meshes.json").write_text(
+        json.dumps(
+            {
+                "level": extraction.level,
+                "grid": {"lo": g.lo.tolist(), "hi": g.hi.tolist(), "res": g.res},
+                "meshes": listing,
+            },
+            indent=1,
+        )
+    )
     return listing
 
 
@@ -288,8 +326,9 @@ def pixel_rays(camera: np.ndarray, h: int, w: int) -> tuple[np.ndarray, np.ndarr
     return origins.numpy(), dirs.numpy()
 
 
-def raycast(meshes: Sequence[trimesh.Trimesh], camera: np.ndarray, h: int,
-            w: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def raycast(
+    meshes: Sequence[trimesh.Trimesh], camera: np.ndarray, h: int, w: int
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """First surface hit through every pixel centre: which mesh (owner [h, w], -1 for none),
     which of its faces (face [h, w]) and |cos| of the angle between ray and face normal
     (shade [h, w]); owner == j is mesh j's visible mask, as a segmentation render draws it.
@@ -301,8 +340,9 @@ def raycast(meshes: Sequence[trimesh.Trimesh], camera: np.ndarray, h: int,
     for j, mesh in enumerate(meshes):
         if mesh.is_empty:
             continue
-        tri, ray, loc = mesh.ray.intersects_id(origins, dirs, multiple_hits=False,
-                                               return_locations=True)
+        tri, ray, loc = mesh.ray.intersects_id(
+            origins, dirs, multiple_hits=False, return_locations=True
+        )
         if len(ray) == 0:
             continue
         dist = ((loc - origins[ray]) * dirs[ray]).sum(1)
@@ -313,8 +353,13 @@ def raycast(meshes: Sequence[trimesh.Trimesh], camera: np.ndarray, h: int,
     return owner.reshape(h, w), face.reshape(h, w), shade.reshape(h, w)
 
 
-def _picture(meshes: Sequence[trimesh.Trimesh], colours: Sequence[np.ndarray | None],
-             camera: np.ndarray, h: int, w: int) -> np.ndarray:
+def _picture(
+    meshes: Sequence[trimesh.Trimesh],
+    colours: Sequence[np.ndarray | None],
+    camera: np.ndarray,
+    h: int,
+    w: int,
+) -> np.ndarray:
     """Lambert-shaded image [h, w, 3] in [0, 1] on white: mesh j in colours[j] (rgb [3]), or in
     its own face colours when None."""
     owner, face, shade = raycast(meshes, camera, h, w)
@@ -328,8 +373,14 @@ def _picture(meshes: Sequence[trimesh.Trimesh], colours: Sequence[np.ndarray | N
     return img
 
 
-def plot_meshes(extraction: Extraction, truth: Mapping[str, Solid], cameras: np.ndarray,
-                size: tuple[int, int], path: Path, scale: int = 2) -> None:
+def plot_meshes(
+    extraction: Extraction,
+    truth: Mapping[str, Solid],
+    cameras: np.ndarray,
+    size: tuple[int, int],
+    path: Path,
+    scale: int = 2,
+) -> None:
     """PNG: per camera [V, 3, 4] (images of `size` (h, w), drawn `scale` x larger), the true
     objects, the extracted ones (one colour per object in both) and the composed extraction in
     the field's colours, ray-cast through the dataset's own cameras."""
@@ -342,11 +393,14 @@ def plot_meshes(extraction: Extraction, truth: Mapping[str, Solid], cameras: np.
     names = list(extraction.objects)
     palette = [np.asarray(plt.get_cmap("tab10")(i)[:3]) for i in range(len(names))]
     h, w = size[0] * scale, size[1] * scale
-    columns = [("ground truth", [truth[n].mesh for n in names], palette),
-               ("extracted", [extraction.objects[n].mesh for n in names], palette),
-               ("extracted, composed, field colours", [extraction.composed.mesh], [None])]
-    fig, axes = plt.subplots(len(cameras), len(columns), squeeze=False,
-                             figsize=(3 * len(columns), 3 * len(cameras)))
+    columns = [
+        ("ground truth", [truth[n].mesh for n in names], palette),
+        ("extracted", [extraction.objects[n].mesh for n in names], palette),
+        ("extracted, composed, field colours", [extraction.composed.mesh], [None]),
+    ]
+    fig, axes = plt.subplots(
+        len(cameras), len(columns), squeeze=False, figsize=(3 * len(columns), 3 * len(cameras))
+    )
     for v, camera in enumerate(cameras):
         cam = np.diag([scale, scale, 1.0]) @ np.asarray(camera, np.float64)
         for c, (title, meshes, colours) in enumerate(columns):
@@ -356,10 +410,17 @@ def plot_meshes(extraction: Extraction, truth: Mapping[str, Solid], cameras: np.
             ax.set_yticks([])
             if v == 0:
                 ax.set_title(title, fontsize=9)
-    fig.legend(handles=[Patch(color=p, label=n) for n, p in zip(names, palette, strict=True)],
-               loc="lower center", ncol=len(names), fontsize=8, frameon=False)
-    fig.suptitle(f"surfaces at sigma = {extraction.level:.3g} / m on a {extraction.grid.res}^3 "
-                 "grid", fontsize=9)
+    fig.legend(
+        handles=[Patch(color=p, label=n) for n, p in zip(names, palette, strict=True)],
+        loc="lower center",
+        ncol=len(names),
+        fontsize=8,
+        frameon=False,
+    )
+    fig.suptitle(
+        f"surfaces at sigma = {extraction.level:.3g} / m on a {extraction.grid.res}^3 grid",
+        fontsize=9,
+    )
     fig.tight_layout(rect=(0, 0.04, 1, 1))
     fig.savefig(path, dpi=100)
     plt.close(fig)

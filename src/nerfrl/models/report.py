@@ -104,8 +104,10 @@ def mlp_predict(
 
 
 PROBES: dict[str, Callable[..., np.ndarray]] = {
-    "linear": ridge_predict, "knn": knn_predict, "mlp": mlp_predict,
-}  # fmt: skip
+    "linear": ridge_predict,
+    "knn": knn_predict,
+    "mlp": mlp_predict,
+}
 
 
 def probe_report(
@@ -151,8 +153,11 @@ def probe_targets(
 
     if env in ENVS:
         return ENVS[env].probe_targets(state, keypoints)
-    return {obj: {axis: keypoints[:, j, i] for i, axis in enumerate("xyz")}
-            for j, obj in enumerate(objects) if j < keypoints.shape[1]}  # fmt: skip
+    return {
+        obj: {axis: keypoints[:, j, i] for i, axis in enumerate("xyz")}
+        for j, obj in enumerate(objects)
+        if j < keypoints.shape[1]
+    }
 
 
 REPORT_MESH_RES = 32  # the report's marching-cubes grid per axis (render --mesh: 64)
@@ -206,7 +211,8 @@ class Reporter:
         self.target = self._gather(self.batch.target)
         # which object (or the background) each loss-region pixel shows: where the error is
         owner = self.batch.masks.flatten(3).gather(
-            3, self.pixels[:, :, None, pixels:].expand(-1, -1, self.batch.masks.shape[2], -1))
+            3, self.pixels[:, :, None, pixels:].expand(-1, -1, self.batch.masks.shape[2], -1)
+        )
         covered = owner.amax(2) > 0.5
         self.region_owner = torch.where(covered, owner.argmax(2), -1)  # [B, V, P]
         some = train_idx[:2000]
@@ -235,8 +241,9 @@ class Reporter:
             return []
         env = make(ds.spec.env, views=ds.spec.views, res=ds.spec.res)
         try:
-            return [sample_geometry(env, ds.shape_params[i], ds.state[i], ds.keypoints[i])
-                    for i in idx]  # fmt: skip
+            return [
+                sample_geometry(env, ds.shape_params[i], ds.state[i], ds.keypoints[i]) for i in idx
+            ]
         finally:
             env.close()
 
@@ -258,8 +265,10 @@ class Reporter:
         err = (pred[:, :, self.n_uniform :] - self.target[:, :, self.n_uniform :]).pow(2).sum(-1)
         total = float(err.sum().clamp_min(1e-12))
         owners = {name: j for j, name in enumerate(self.objects)} | {"background": -1}
-        return {f"error_share_{name}": float(err[self.region_owner == j].sum()) / total
-                for name, j in owners.items()}  # fmt: skip
+        return {
+            f"error_share_{name}": float(err[self.region_owner == j].sum()) / total
+            for name, j in owners.items()
+        }
 
     def geometry(self, field: Decoder, z: Tensor) -> dict[str, float]:
         """Volumetric IoU, Chamfer and centroid error (mm) of each latent's surface against the
@@ -306,8 +315,10 @@ class Reporter:
             zz = z.repeat_interleave(v, 0)
             o, d = self.origins.to(device), self.dirs.to(device)
             step = max(1, 4096 // p)
-            cols = [dec.render_rays(zz[i : i + step], o[i : i + step], d[i : i + step], False)[0]
-                    for i in range(0, b * v, step)]  # fmt: skip
+            cols = [
+                dec.render_rays(zz[i : i + step], o[i : i + step], d[i : i + step], False)[0]
+                for i in range(0, b * v, step)
+            ]
             return torch.cat(cols).reshape(b, v, p, 3).clamp(0, 1).cpu()
         return self._gather(dec.reconstruct(z, self.batch.cameras.to(device)).clamp(0, 1).cpu())
 

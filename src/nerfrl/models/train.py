@@ -32,11 +32,17 @@ from nerfrl.models.data import Batch, Dataset, epoch_batches, prefetch, split, t
 # with (the pretrain version that added them on each line). Encoders are rebuilt from the
 # constructor arguments stored in model.json, so their fields need no defaults here.
 OLDER_DEFAULTS: dict[str, Any] = {
-    "condition": "input", "sigma_bias": -3.0, "rgb_bias": -3.0, "balance": "pixels",
-    "mask_weight": 0.0, "embed": 0,  # version 3
-    "field": "mlp", "plane_res": 32, "plane_channels": 16,  # version 5
+    "condition": "input",
+    "sigma_bias": -3.0,
+    "rgb_bias": -3.0,
+    "balance": "pixels",
+    "mask_weight": 0.0,
+    "embed": 0,  # version 3
+    "field": "mlp",
+    "plane_res": 32,
+    "plane_channels": 16,  # version 5
     "pose": False,  # version 6
-}  # fmt: skip
+}
 
 
 def stretched_pose_frame(saved: dict[str, Any]) -> bool:
@@ -50,8 +56,16 @@ def stretched_pose_frame(saved: dict[str, Any]) -> bool:
 
 
 # The report's numbers shown in progress lines and repeated for the untrained encoder.
-HEADLINE = ("psnr_region", "psnr_full", "psnr_region_gain", "val_accuracy", "linear_r2_mean",
-            "knn_r2_mean", "mlp_r2_mean", "iou_mean")  # fmt: skip
+HEADLINE = (
+    "psnr_region",
+    "psnr_full",
+    "psnr_region_gain",
+    "val_accuracy",
+    "linear_r2_mean",
+    "knn_r2_mean",
+    "mlp_r2_mean",
+    "iou_mean",
+)
 
 
 def resolve_device(device: str) -> torch.device:
@@ -158,7 +172,7 @@ def plot_quality(path: Path, rows: list[dict[str, float]]) -> None:
         axes[1].legend(fontsize=7)
     shares = [k for k in rows[0] if k.startswith("error_share_")]
     for k in shares:
-        axes[2].plot(steps, [r[k] for r in rows], "o-", ms=3, label=k[len("error_share_"):])
+        axes[2].plot(steps, [r[k] for r in rows], "o-", ms=3, label=k[len("error_share_") :])
     ious = [k for k in rows[0] if k.startswith("iou_") and k != "iou_mean"]
     for k in ious:
         axes[2].plot(steps, [r[k] for r in rows], "s--", ms=3, label=f"IoU {k[4:]}")
@@ -232,8 +246,14 @@ def train(cfg: Any, ds: Dataset, out_dir: Path, progress: bool = True) -> dict[s
     amp = device.type == "cuda" and cfg.amp
     dtype = torch.bfloat16 if amp and torch.cuda.is_bf16_supported() else torch.float16
     scaler = torch.amp.GradScaler("cuda", enabled=amp and dtype == torch.float16)
-    reporter = Reporter(ds, train_idx, val_idx, samples=cfg.val_samples, seed=cfg.seed,
-                        geometry=cfg.report_geometry if model.decoder.has_field else 0)
+    reporter = Reporter(
+        ds,
+        train_idx,
+        val_idx,
+        samples=cfg.val_samples,
+        seed=cfg.seed,
+        geometry=cfg.report_geometry if model.decoder.has_field else 0,
+    )
     grid_batch = to_batch(ds, reporter.pick[:3], device)
     ckpt_dir, grid_dir = out_dir / "checkpoints", out_dir / "grids"
     ckpt_dir.mkdir(parents=True)
@@ -253,8 +273,12 @@ def train(cfg: Any, ds: Dataset, out_dir: Path, progress: bool = True) -> dict[s
     step, train_s = 0, 0.0
 
     def report(epoch: float) -> dict[str, float]:
-        row = {"step": step, "epoch": epoch, "train_minutes": train_s / 60,
-               **reporter(average.model, device)}  # fmt: skip
+        row = {
+            "step": step,
+            "epoch": epoch,
+            "train_minutes": train_s / 60,
+            **reporter(average.model, device),
+        }
         if not model.decoder.reconstructs:
             row |= evaluate(average.model, to_batch(ds, reporter.pick, device))[0]
             row["val_chance"] = 1 / len(reporter.pick)  # top-1 of one positive among the batch
@@ -267,8 +291,10 @@ def train(cfg: Any, ds: Dataset, out_dir: Path, progress: bool = True) -> dict[s
 
     def keep(epoch: int, row: dict[str, float]) -> None:
         evals[epoch] = row
-        torch.save({"model": average.model.state_dict(), "epoch": epoch, "metrics": row},
-                   ckpt_dir / f"epoch_{epoch:04d}.pt")  # fmt: skip
+        torch.save(
+            {"model": average.model.state_dict(), "epoch": epoch, "metrics": row},
+            ckpt_dir / f"epoch_{epoch:04d}.pt",
+        )
         images = evaluate(average.model, grid_batch)[1]
         save_grid(grid_dir / f"epoch_{epoch:04d}.png", grid_batch, images)
 
@@ -285,8 +311,11 @@ def train(cfg: Any, ds: Dataset, out_dir: Path, progress: bool = True) -> dict[s
         total = planned_steps(cfg.epochs, per_epoch, cfg.steps)
         task = bar.add_task(f"pretrain {cfg.encoder}+{cfg.decoder}", total=total)
         for epoch in range(1, cfg.epochs + 1):
-            batches = [idx for idx in epoch_batches(train_idx, cfg.batch, rng)
-                       if len(idx) > 1 or model.decoder.reconstructs]  # InfoNCE needs negatives
+            batches = [
+                idx
+                for idx in epoch_batches(train_idx, cfg.batch, rng)
+                if len(idx) > 1 or model.decoder.reconstructs
+            ]  # InfoNCE needs negatives
             for _, batch in prefetch(batches, lambda idx: to_batch(ds, idx)):
                 t_step = time.perf_counter()
                 for group in opt.param_groups:
@@ -307,8 +336,10 @@ def train(cfg: Any, ds: Dataset, out_dir: Path, progress: bool = True) -> dict[s
                 if cfg.report_every > 0 and step % cfg.report_every == 0:
                     report(step / per_epoch)
                 if cfg.max_minutes > 0 and train_s > 60 * cfg.max_minutes:
-                    raise TrainingTimeout(f"pretrain passed --max-minutes {cfg.max_minutes:g} at "
-                                          f"step {step} of {total}; no artifact was written")
+                    raise TrainingTimeout(
+                        f"pretrain passed --max-minutes {cfg.max_minutes:g} at "
+                        f"step {step} of {total}; no artifact was written"
+                    )
                 if budget_spent():
                     break
             if epoch in wanted or budget_spent():
@@ -320,16 +351,22 @@ def train(cfg: Any, ds: Dataset, out_dir: Path, progress: bool = True) -> dict[s
         key, sign = "step", 1.0
     best = max(evals, key=lambda e: sign * evals[e][key])
     last = max(evals)
-    index = {"epochs": sorted(evals), "best": best, "last": last, "metric": key,
-             "values": {str(e): evals[e] for e in sorted(evals)}}  # fmt: skip
+    index = {
+        "epochs": sorted(evals),
+        "best": best,
+        "last": last,
+        "metric": key,
+        "values": {str(e): evals[e] for e in sorted(evals)},
+    }
     (ckpt_dir / "index.json").write_text(json.dumps(index, indent=1))
     plot_quality(out_dir / "quality.png", rows)
     with open(out_dir / "loss.csv", "w", newline="") as f:
         w = csv.writer(f)
         w.writerow(["step", "epoch", "loss"])
         w.writerows(log)
-    (out_dir / "loss.json").write_text(json.dumps({"step": [s for s, _, _ in log],
-                                                   "loss": [x for _, _, x in log]}))  # fmt: skip
+    (out_dir / "loss.json").write_text(
+        json.dumps({"step": [s for s, _, _ in log], "loss": [x for _, _, x in log]})
+    )
     if log:
         plot_loss(out_dir / "loss.png", [s for s, _, _ in log], [x for _, _, x in log])
     final = evals[last]
@@ -344,9 +381,14 @@ def train(cfg: Any, ds: Dataset, out_dir: Path, progress: bool = True) -> dict[s
         "val_samples": len(val_idx),
         "val_episodes": len(np.unique(ds.episode[val_idx])),
         "loader": "stream" if ds.streamed else "memory",
-        **({"cache_peak_mb": ds.cache.peak_bytes / 2**20,
-            "cache_hit_rate": ds.cache.hits / max(1, ds.cache.hits + ds.cache.misses)}
-           if ds.cache else {}),  # fmt: skip
+        **(
+            {
+                "cache_peak_mb": ds.cache.peak_bytes / 2**20,
+                "cache_hit_rate": ds.cache.hits / max(1, ds.cache.hits + ds.cache.misses),
+            }
+            if ds.cache
+            else {}
+        ),
         **{k: float(v) for k, v in final.items() if k not in ("step", "epoch")},
         **{f"untrained_{k}": untrained[k] for k in HEADLINE if k in untrained},
     }
@@ -369,8 +411,13 @@ def load_checkpoint(pretrain_dir: Path, which: str = "best") -> tuple[AutoEncode
 
     info = json.loads((pretrain_dir / "model.json").read_text())
     epoch = checkpoint_epoch(pretrain_dir, which)
-    spec = DataSpec(**{**info["spec"], "objects": tuple(info["spec"]["objects"]),
-                       "res": tuple(info["spec"]["res"])})  # fmt: skip
+    spec = DataSpec(
+        **{
+            **info["spec"],
+            "objects": tuple(info["spec"]["objects"]),
+            "res": tuple(info["spec"]["res"]),
+        }
+    )
     saved = json.loads((pretrain_dir / "config.json").read_text())
     cfg = SimpleNamespace(**{**OLDER_DEFAULTS, **saved})
     encoder_kw = stored_encoder_kwargs(info["encoder"], info["encoder_kwargs"])

@@ -66,8 +66,9 @@ def run_episodes(
                 success[i] |= is_success(infos[i])
                 if dones[i]:
                     active[i] = False
-                    ep = Episode(first_seed + start + int(i), bool(success[i]), float(ret[i]),
-                                 int(length[i]))
+                    ep = Episode(
+                        first_seed + start + int(i), bool(success[i]), float(ret[i]), int(length[i])
+                    )
                     out.append(ep)
     return sorted(out, key=lambda e: e.seed)
 
@@ -168,9 +169,16 @@ Frames = dict[int, list[np.ndarray]]
 Reconstruct = Callable[[np.ndarray, np.ndarray], np.ndarray]
 
 
-def test_rollouts(venv: VecEnv, policy: Path | None, first_seed: int, episodes: int,
-                  video: int = 0, show_masks: bool = False, seed: int = 0,
-                  recon: Reconstruct | None = None) -> tuple[list[Episode], Frames]:  # fmt: skip
+def test_rollouts(
+    venv: VecEnv,
+    policy: Path | None,
+    first_seed: int,
+    episodes: int,
+    video: int = 0,
+    show_masks: bool = False,
+    seed: int = 0,
+    recon: Reconstruct | None = None,
+) -> tuple[list[Episode], Frames]:
     """Episodes of a saved SB3 policy (None: uniform random actions seeded by `seed`) on the
     env seeds first_seed, first_seed + 1, ..., and GIF frames of the first `video` of them: the
     views; with `show_masks` also the views cut to the masks the encoder received; given

@@ -24,9 +24,15 @@ def env_kwargs(views: int, res: Any, single_shape: bool, state: str | None) -> d
     return {"views": views, "res": res, "single_shape": single_shape or state == "pose"}
 
 
-def make_featurizer(env: str, state: str | None, kwargs: dict[str, Any], encoder_dir: Path | None,
-                    device: str, normalize: bool = False,
-                    mask_transform: MaskTransform | None = None) -> Featurizer:  # fmt: skip
+def make_featurizer(
+    env: str,
+    state: str | None,
+    kwargs: dict[str, Any],
+    encoder_dir: Path | None,
+    device: str,
+    normalize: bool = False,
+    mask_transform: MaskTransform | None = None,
+) -> Featurizer:
     """The policy input: a frozen encoder's latents (standardised by its dataset statistics if
     `normalize`), or the state baseline's vector."""
     if encoder_dir is None:
@@ -87,5 +93,6 @@ class PolicyInfo:
     @classmethod
     def read(cls, directory: Path) -> PolicyInfo:
         raw = json.loads((directory / cls.FILE).read_text())
-        return cls(raw["config"], raw["method"], raw.get("encoder"), int(raw["dim"]),
-                   raw["env_kwargs"])  # fmt: skip
+        return cls(
+            raw["config"], raw["method"], raw.get("encoder"), int(raw["dim"]), raw["env_kwargs"]
+        )

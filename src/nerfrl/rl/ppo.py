@@ -47,8 +47,9 @@ class NerfrlEnvFn:
     def __call__(self) -> gym.Env:
         import nerfrl.envs
 
-        return filtered(nerfrl.envs.make(self.name, observe=self.keys, **dict(self.kwargs)),
-                        self.keys)
+        return filtered(
+            nerfrl.envs.make(self.name, observe=self.keys, **dict(self.kwargs)), self.keys
+        )
 
 
 def filtered(env: gym.Env, keys: tuple[str, ...]) -> gym.Env:
@@ -98,6 +99,11 @@ class TrainSettings:
     checkpoint_every: int
     n_steps: int
     batch_size: int
+    n_epochs: int
+    learning_rate: float
+    ent_coef: float
+    gamma: float
+    gae_lambda: float
 
     @classmethod
     def of(cls, cfg: Any) -> TrainSettings:
@@ -161,7 +167,9 @@ class _Progress:
             minutes = (time.perf_counter() - self.t0) / 60
             self.bar.console.print(
                 f"ppo: step {point.step}/{self.total}, {minutes:.1f} min: success "
-                f"{point.success_rate:.2f}, return {point.mean_return:.2f}", highlight=False)
+                f"{point.success_rate:.2f}, return {point.mean_return:.2f}",
+                highlight=False,
+            )
 
     def close(self) -> None:
         if self.show:
@@ -192,8 +200,13 @@ class EvalCheckpointCallback(BaseCallback):
 
         eps = run_episodes(self.eval_env, act, EVAL_SEED_BASE, self.s.eval_episodes)
         summary = Summary.of(eps)
-        point = CurvePoint(self.num_timesteps, summary.success_rate, summary.mean_return,
-                           self.train_episodes, summary.episodes)
+        point = CurvePoint(
+            self.num_timesteps,
+            summary.success_rate,
+            summary.mean_return,
+            self.train_episodes,
+            summary.episodes,
+        )
         self.curve.append(point)
         self.eval_seconds += time.perf_counter() - t
         self.bar.log(point)
@@ -258,8 +271,20 @@ def train(
     bar = _Progress(s.steps, progress)
     try:
         with one_torch_thread():
-            model = PPO("MlpPolicy", venv, n_steps=s.n_steps, batch_size=s.batch_size,
-                        seed=s.seed, device="cpu", verbose=0)
+            model = PPO(
+                "MlpPolicy",
+                venv,
+                n_steps=s.n_steps,
+                batch_size=s.batch_size,
+                n_epochs=s.n_epochs,
+                learning_rate=s.learning_rate,
+                ent_coef=s.ent_coef,
+                gamma=s.gamma,
+                gae_lambda=s.gae_lambda,
+                seed=s.seed,
+                device="cpu",
+                verbose=0,
+            )
             venv.seed(TRAIN_SEED_STRIDE * s.seed)
             callback = EvalCheckpointCallback(eval_env, s, ckpt_dir, bar)
             t_learn = time.perf_counter()
@@ -271,8 +296,9 @@ def train(
         venv.close()
         eval_env.close()
     seconds = time.perf_counter() - t0
-    return TrainResult(callback.curve, callback.checkpoints, int(model.num_timesteps), seconds,
-                       learn_seconds)
+    return TrainResult(
+        callback.curve, callback.checkpoints, int(model.num_timesteps), seconds, learn_seconds
+    )
 
 
 def random_curve(
@@ -289,8 +315,9 @@ def random_curve(
                 act: Act = random_actor(eval_env, s.seed * TRAIN_SEED_STRIDE + k)
                 eps = run_episodes(eval_env, act, EVAL_SEED_BASE, s.eval_episodes)
                 summary = Summary.of(eps)
-                curve.append(CurvePoint(step, summary.success_rate, summary.mean_return, 0,
-                                        summary.episodes))
+                curve.append(
+                    CurvePoint(step, summary.success_rate, summary.mean_return, 0, summary.episodes)
+                )
     finally:
         eval_env.close()
     seconds = time.perf_counter() - t0
@@ -328,7 +355,9 @@ def select_checkpoint(ppo_dir: Path, which: str) -> tuple[int, Path]:
     else:
         match = [c for c in cks if str(c.step) == which]
         if not match:
-            raise ConfigError(f"no checkpoint at step {which}; valid: best, last, "
-                              f"{', '.join(str(c.step) for c in cks)}")  # fmt: skip
+            raise ConfigError(
+                f"no checkpoint at step {which}; valid: best, last, "
+                f"{', '.join(str(c.step) for c in cks)}"
+            )
         ck = match[0]
     return ck.step, ppo_dir / "checkpoints" / ck.path

@@ -112,8 +112,10 @@ class Stage:
         unknown = set(chosen) - self.field_names
         if unknown:
             name = sorted(unknown)[0]
-            raise ConfigError(f"{self.name} has no parameter {name!r} (set by "
-                              f"{chosen[name][1]}); valid: {', '.join(sorted(self.field_names))}")
+            raise ConfigError(
+                f"{self.name} has no parameter {name!r} (set by "
+                f"{chosen[name][1]}); valid: {', '.join(sorted(self.field_names))}"
+            )
         hints = get_type_hints(self.config)
         values = {k: typed(f"{self.name}: {k}", v, hints[k], src) for k, (v, src) in chosen.items()}
         return Resolved(self.config(**values), {k: src for k, (_, src) in chosen.items()})
@@ -168,9 +170,11 @@ class Resolved:
 
     def lines(self, only_set: bool = False) -> list[str]:
         """`name = value  # source` per field (the Config default's source is "default")."""
-        rows = [(f.name, getattr(self.cfg, f.name), self.sources.get(f.name, "default"))
-                for f in dataclasses.fields(self.cfg)
-                if not only_set or f.name in self.sources]  # fmt: skip
+        rows = [
+            (f.name, getattr(self.cfg, f.name), self.sources.get(f.name, "default"))
+            for f in dataclasses.fields(self.cfg)
+            if not only_set or f.name in self.sources
+        ]
         width = max((len(n) for n, _, _ in rows), default=0)
         return [f"{n:<{width}} = {v!r}  # {src}" for n, v, src in rows]
 
@@ -224,15 +228,29 @@ def _describe(hint: Any) -> str:
     if origin is tuple:
         inner = _describe(args[0])
         return f"a list of {inner.removeprefix('an ').removeprefix('a ')}s"
-    names = {bool: "true or false", int: "an integer", float: "a number", str: "a string",
-             type(None): "none"}  # fmt: skip
+    names = {
+        bool: "true or false",
+        int: "an integer",
+        float: "a number",
+        str: "a string",
+        type(None): "none",
+    }
     return names.get(hint, getattr(hint, "__name__", str(hint)))
 
 
 def split_params(cfg: Any) -> tuple[dict[str, Any], dict[str, Any]]:
-    """(parameters that enter the id, runtime choices that do not)."""
+    """(parameters that enter the id, runtime choices that do not). A field named in the
+    config's ``LATE_FIELDS`` (added after artifacts existed) enters the id only when it differs
+    from its default, so adding a field changes no existing id; the config rebuilds it from
+    its default."""
     values = dataclasses.asdict(cfg)
-    params = {k: v for k, v in values.items() if k not in RUNTIME_FIELDS}
+    late = getattr(cfg, "LATE_FIELDS", frozenset())
+    defaults = {f.name: f.default for f in dataclasses.fields(cfg)}
+    params = {
+        k: v
+        for k, v in values.items()
+        if k not in RUNTIME_FIELDS and not (k in late and v == defaults[k])
+    }
     runtime = {k: v for k, v in values.items() if k in RUNTIME_FIELDS}
     return params, runtime
 

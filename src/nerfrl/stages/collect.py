@@ -48,8 +48,12 @@ class Config:
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "res", as_res(self.res))  # square: an int, so old ids stay
-        check_fields(self, positive=("n", "views", "res", "workers"), nonnegative=("seed",),
-                     choices={"env": ENV_NAMES})  # fmt: skip
+        check_fields(
+            self,
+            positive=("n", "views", "res", "workers"),
+            nonnegative=("seed",),
+            choices={"env": ENV_NAMES},
+        )
 
     @property
     def size(self) -> tuple[int, int]:
@@ -63,12 +67,19 @@ PRESETS: dict[str, dict[str, dict[str, Any]]] = {
     "tiny": {"mug": {"n": 32}, "push": {"n": 32}, "door": {"n": 32}, "door-parts": {"n": 32}},
     # about what the `cpu` pretrain preset's step budget sees (door: ~5 epochs of 12 scenes a
     # step), with room to hold out a few hundred episodes for the representation report
-    "cpu": {"mug": {"n": 4000}, "push": {"n": 8000}, "door": {"n": 8000},
-            "door-parts": {"n": 8000}},
+    "cpu": {
+        "mug": {"n": 4000},
+        "push": {"n": 8000},
+        "door": {"n": 8000},
+        "door-parts": {"n": 8000},
+    },
     # the authors' renders: 180 x 180 (mug), 150 x 200 (push, door)
-    "paper": {"mug": {"n": 10000, "res": 180}, "push": {"n": 50000, "res": (150, 200)},
-              "door": {"n": 50000, "res": (150, 200)},
-              "door-parts": {"n": 50000, "res": (150, 200)}},
+    "paper": {
+        "mug": {"n": 10000, "res": 180},
+        "push": {"n": 50000, "res": (150, 200)},
+        "door": {"n": 50000, "res": (150, 200)},
+        "door-parts": {"n": 50000, "res": (150, 200)},
+    },
 }
 
 
@@ -78,8 +89,13 @@ Job = tuple[dict[str, Any], int, int]  # (config as a dict, shard index, samples
 def _make_env(cfg: Config):
     from nerfrl.envs import make
 
-    return make(cfg.env, views=cfg.views, res=cfg.res, single_shape=cfg.single_shape,
-                perturbed_views=cfg.perturbed_views).unwrapped
+    return make(
+        cfg.env,
+        views=cfg.views,
+        res=cfg.res,
+        single_shape=cfg.single_shape,
+        perturbed_views=cfg.perturbed_views,
+    ).unwrapped
 
 
 def _shard(job: Job) -> dict[str, np.ndarray]:
@@ -97,14 +113,23 @@ def _shard(job: Job) -> dict[str, np.ndarray]:
     v = cfg.views
     for episode, step in SAMPLERS[cfg.env](env, rng, count):
         obs = env._obs()
-        row = {"images": obs["images"][:v], "masks": obs["masks"][:v],
-               "cameras": obs["cameras"][:v], "keypoints": obs["keypoints"],
-               "state": obs["state"], "shape_params": env.shape_params.astype(np.float32),
-               "episode": np.int64(episode), "step": np.int64(step),
-               "success": np.bool_(env._success())}
+        row = {
+            "images": obs["images"][:v],
+            "masks": obs["masks"][:v],
+            "cameras": obs["cameras"][:v],
+            "keypoints": obs["keypoints"],
+            "state": obs["state"],
+            "shape_params": env.shape_params.astype(np.float32),
+            "episode": np.int64(episode),
+            "step": np.int64(step),
+            "success": np.bool_(env._success()),
+        }
         if cfg.perturbed_views:
-            row |= {"perturbed_images": obs["images"][v:], "perturbed_masks": obs["masks"][v:],
-                    "perturbed_cameras": obs["cameras"][v:]}
+            row |= {
+                "perturbed_images": obs["images"][v:],
+                "perturbed_masks": obs["masks"][v:],
+                "perturbed_cameras": obs["cameras"][v:],
+            }
         for k, x in row.items():
             rows.setdefault(k, []).append(np.asarray(x))
     env.close()
@@ -112,8 +137,10 @@ def _shard(job: Job) -> dict[str, np.ndarray]:
 
 
 def _jobs(cfg: Config) -> list[Job]:
-    return [(asdict(cfg), i, min(SHARD, cfg.n - start))
-            for i, start in enumerate(range(0, cfg.n, SHARD))]
+    return [
+        (asdict(cfg), i, min(SHARD, cfg.n - start))
+        for i, start in enumerate(range(0, cfg.n, SHARD))
+    ]
 
 
 def _worker(jobs: list[Job], todo: Any, done: Any) -> None:
@@ -141,8 +168,9 @@ def _shards(jobs: list[Job], workers: int, indices: list[int]) -> Iterator[tuple
         todo.put(i)
     for _ in range(helpers):
         todo.put(None)
-    procs = [ctx.Process(target=_worker, args=(jobs, todo, done), daemon=True)
-             for _ in range(helpers)]  # fmt: skip
+    procs = [
+        ctx.Process(target=_worker, args=(jobs, todo, done), daemon=True) for _ in range(helpers)
+    ]
     for proc in procs:
         proc.start()
     pending = len(indices)
@@ -232,9 +260,9 @@ def run(cfg: Config, inputs: dict[str, Path], out_dir: Path) -> dict[str, float 
             for k, x in shard.items():
                 if k not in arrays:
                     arrays[k] = group.create_array(
-                        k, shape=(cfg.n, *x.shape[1:]), dtype=x.dtype,
-                        chunks=(CHUNK, *x.shape[1:]))
-                arrays[k][offset:offset + count] = x
+                        k, shape=(cfg.n, *x.shape[1:]), dtype=x.dtype, chunks=(CHUNK, *x.shape[1:])
+                    )
+                arrays[k][offset : offset + count] = x
             progress.update(task, advance=count)
     episodes, numbered = 0, []
     for i in range(len(jobs)):
@@ -243,14 +271,29 @@ def run(cfg: Config, inputs: dict[str, Path], out_dir: Path) -> dict[str, float 
     group.create_array("episode", data=np.concatenate(numbered), chunks=(CHUNK,))
     shutil.rmtree(cache)
     seconds = time.perf_counter() - t0
-    group.attrs.update({
-        "env": cfg.env, "objects": list(cls.objects), "views": cfg.views,
-        "res": list(cfg.size), "camera_names": [f"view{i}" for i in range(cfg.views)],
-        "convention": CONVENTION, "workspace": [list(w) for w in cls.workspace],
-        "single_shape": cfg.single_shape, "seed": cfg.seed, "n": cfg.n,
-        "perturbed_views": cfg.perturbed_views,
-    })
+    group.attrs.update(
+        {
+            "env": cfg.env,
+            "objects": list(cls.objects),
+            "views": cfg.views,
+            "res": list(cfg.size),
+            "camera_names": [f"view{i}" for i in range(cfg.views)],
+            "convention": CONVENTION,
+            "workspace": [list(w) for w in cls.workspace],
+            "single_shape": cfg.single_shape,
+            "seed": cfg.seed,
+            "n": cfg.n,
+            "perturbed_views": cfg.perturbed_views,
+        }
+    )
     rendered = cfg.n - sum(len(s["step"]) for s in reused.values())
-    return {"n": cfg.n, "seconds": round(seconds, 3), "obs_per_s": round(rendered / seconds, 2),
-            "episodes": episodes, "shapes": len(shapes), "success_fraction": successes / cfg.n,
-            "shards": len(jobs), "shards_reused": len(reused)}
+    return {
+        "n": cfg.n,
+        "seconds": round(seconds, 3),
+        "obs_per_s": round(rendered / seconds, 2),
+        "episodes": episodes,
+        "shapes": len(shapes),
+        "success_fraction": successes / cfg.n,
+        "shards": len(jobs),
+        "shards_reused": len(reused),
+    }

@@ -45,11 +45,14 @@ class Config:
     """Steps at which the table also gives each method's IQM (the paper's checkpoints)."""
 
     def __post_init__(self) -> None:
-        check_fields(self, positive=("confidence", "ci", "resamples"),
-                     nonnegative=("seed", "at_steps"))
+        check_fields(
+            self, positive=("confidence", "ci", "resamples"), nonnegative=("seed", "at_steps")
+        )
         if not (self.confidence < 1 and self.ci < 1):
-            raise ConfigError(f"compare: confidence = {self.confidence}, ci = {self.ci}; "
-                              "valid: both strictly between 0 and 1")  # fmt: skip
+            raise ConfigError(
+                f"compare: confidence = {self.confidence}, ci = {self.ci}; "
+                "valid: both strictly between 0 and 1"
+            )
 
 
 PRESETS: dict[str, dict[str, Any]] = {"tiny": {"resamples": 200}, "cpu": {}, "paper": {}}
@@ -90,8 +93,10 @@ def by_epoch(labels: list[str], epochs: list[int | None]) -> list[str]:
     seen: dict[str, set[int | None]] = {}
     for name, epoch in zip(labels, epochs, strict=True):
         seen.setdefault(name, set()).add(epoch)
-    return [f"{name}, epoch {epoch}" if len(seen[name]) > 1 else name
-            for name, epoch in zip(labels, epochs, strict=True)]  # fmt: skip
+    return [
+        f"{name}, epoch {epoch}" if len(seen[name]) > 1 else name
+        for name, epoch in zip(labels, epochs, strict=True)
+    ]
 
 
 def load_runs(inputs: dict[str, Path]) -> list[Run]:
@@ -102,22 +107,36 @@ def load_runs(inputs: dict[str, Path]) -> list[Run]:
     from nerfrl.models.records import EncoderInfo
     from nerfrl.rl.policy import PolicyInfo
 
-    slots = {int(m.group(1) or 0): key for key in inputs
-             if (m := re.fullmatch(r"runs(?:\.(\d+))?", key))}  # fmt: skip
+    slots = {
+        int(m.group(1) or 0): key for key in inputs if (m := re.fullmatch(r"runs(?:\.(\d+))?", key))
+    }
     runs = []  # (policy info, its encoder's info or None, curve)
     for _, key in sorted(slots.items()):
         d = Path(inputs[key])
         encoder = inputs.get(f"{key}.encoder")
-        runs.append((PolicyInfo.read(d), None if encoder is None else EncoderInfo.read(encoder),
-                     json.loads((d / "curve.json").read_text())))
+        runs.append(
+            (
+                PolicyInfo.read(d),
+                None if encoder is None else EncoderInfo.read(encoder),
+                json.loads((d / "curve.json").read_text()),
+            )
+        )
     if not runs:
         raise ValueError("compare needs at least one ppo run")
-    names = by_epoch([label(info, enc) for info, enc, _ in runs],
-                     [None if enc is None else enc.checkpoint for _, enc, _ in runs])
-    return [Run(env_variant(info.config), name, int(info.config["seed"]),
-                np.array([p["step"] for p in curve], dtype=np.float64),
-                np.array([p["success_rate"] for p in curve], dtype=np.float64))
-            for (info, _, curve), name in zip(runs, names, strict=True)]
+    names = by_epoch(
+        [label(info, enc) for info, enc, _ in runs],
+        [None if enc is None else enc.checkpoint for _, enc, _ in runs],
+    )
+    return [
+        Run(
+            env_variant(info.config),
+            name,
+            int(info.config["seed"]),
+            np.array([p["step"] for p in curve], dtype=np.float64),
+            np.array([p["success_rate"] for p in curve], dtype=np.float64),
+        )
+        for (info, _, curve), name in zip(runs, names, strict=True)
+    ]
 
 
 def align(runs: list[Run]) -> tuple[np.ndarray, np.ndarray]:
@@ -160,9 +179,14 @@ RUN_FIELDS = ("env", "method", "seed", "step", "success")
 
 def write_runs(path: Path, runs: list[Run]) -> None:
     """One row per run and evaluation step: each run's own curve."""
-    _write_csv(path, [{"env": r.env, "method": r.method, "seed": r.seed, "step": int(s),
-                       "success": float(v)}
-                      for r in runs for s, v in zip(r.steps, r.success, strict=True)])
+    _write_csv(
+        path,
+        [
+            {"env": r.env, "method": r.method, "seed": r.seed, "step": int(s), "success": float(v)}
+            for r in runs
+            for s, v in zip(r.steps, r.success, strict=True)
+        ],
+    )
 
 
 def read_runs(path: Path) -> list[Run]:
@@ -176,10 +200,18 @@ def read_runs(path: Path) -> list[Run]:
     curves: dict[tuple[str, str, int], list[tuple[int, float]]] = {}
     for r in rows:
         curves.setdefault((r["env"], r["method"], int(r["seed"])), []).append(
-            (int(r["step"]), float(r["success"])))
-    return [Run(env, method, seed, np.array([s for s, _ in c], np.float64),
-                np.array([v for _, v in c], np.float64))
-            for (env, method, seed), c in curves.items()]
+            (int(r["step"]), float(r["success"]))
+        )
+    return [
+        Run(
+            env,
+            method,
+            seed,
+            np.array([s for s, _ in c], np.float64),
+            np.array([v for _, v in c], np.float64),
+        )
+        for (env, method, seed), c in curves.items()
+    ]
 
 
 def summarise(cfg: Config, runs: list[Run], out_dir: Path) -> dict[str, float | int | str]:
@@ -199,30 +231,56 @@ def summarise(cfg: Config, runs: list[Run], out_dir: Path) -> dict[str, float | 
             steps, success = align(group)
             mean, low, high = mean_band(success, cfg.confidence)
             curves.append(MethodCurve(method, steps, mean, low, high, len(group)))
-            curve_rows += [{"env": env, "method": method, "step": int(s), "mean": m, "low": a,
-                            "high": b, "runs": len(group)}
-                           for s, m, a, b in zip(steps, mean, low, high, strict=True)]
+            curve_rows += [
+                {
+                    "env": env,
+                    "method": method,
+                    "step": int(s),
+                    "mean": m,
+                    "low": a,
+                    "high": b,
+                    "runs": len(group),
+                }
+                for s, m, a, b in zip(steps, mean, low, high, strict=True)
+            ]
             final = success[:, -1]
             areas = np.array([auc(steps, s) for s in success])
-            point, ci_lo, ci_hi = stratified_bootstrap_ci([final], iqm, cfg.ci, cfg.resamples,
-                                                          cfg.seed)
+            point, ci_lo, ci_hi = stratified_bootstrap_ci(
+                [final], iqm, cfg.ci, cfg.resamples, cfg.seed
+            )
             at_point, at_lo, at_hi = _iqm_at_step(cfg, group, common)
-            rows.append({"env": env, "method": method, "runs": len(group),
-                         "seeds": " ".join(str(r.seed) for r in group),
-                         "final_step": int(steps[-1]),
-                         "final_success": float(mean[-1]), "final_low": float(low[-1]),
-                         "final_high": float(high[-1]), "auc": float(areas.mean()),
-                         "iqm_final": point, "iqm_low": ci_lo, "iqm_high": ci_hi,
-                         "common_step": int(common), "iqm_common": at_point,
-                         "iqm_common_low": at_lo, "iqm_common_high": at_hi}
-                        | _iqm_at(cfg, group))
+            rows.append(
+                {
+                    "env": env,
+                    "method": method,
+                    "runs": len(group),
+                    "seeds": " ".join(str(r.seed) for r in group),
+                    "final_step": int(steps[-1]),
+                    "final_success": float(mean[-1]),
+                    "final_low": float(low[-1]),
+                    "final_high": float(high[-1]),
+                    "auc": float(areas.mean()),
+                    "iqm_final": point,
+                    "iqm_low": ci_lo,
+                    "iqm_high": ci_hi,
+                    "common_step": int(common),
+                    "iqm_common": at_point,
+                    "iqm_common_low": at_lo,
+                    "iqm_common_high": at_hi,
+                }
+                | _iqm_at(cfg, group)
+            )
         plot_methods(curves, out_dir / f"curves_{env}", env, cfg.confidence)
     _write_csv(out_dir / "curves.csv", curve_rows)
     _write_csv(out_dir / "summary.csv", rows)
     (out_dir / "summary.md").write_text(_markdown(rows, cfg))
     best = max(rows, key=lambda r: r["iqm_final"])
-    return {"runs": len(runs), "methods": len({r.method for r in runs}),
-            "best_method": best["method"], "best_iqm_final": best["iqm_final"]}
+    return {
+        "runs": len(runs),
+        "methods": len({r.method for r in runs}),
+        "best_method": best["method"],
+        "best_iqm_final": best["iqm_final"],
+    }
 
 
 def _iqm_at_step(cfg: Config, group: list[Run], step: float) -> tuple[float, float, float]:
@@ -256,16 +314,23 @@ def _write_csv(path: Path, rows: list[dict[str, Any]]) -> None:
 def _markdown(rows: list[dict[str, Any]], cfg: Config) -> str:
     band, ci = round(cfg.confidence * 100), round(cfg.ci * 100)
     at = "".join(f" IQM at {s:,} | " for s in cfg.at_steps)
-    lines = [f"| env | method | runs | final step | final success (mean, {band}% CI) | AUC | "
-             f"IQM final ({ci}% CI) | step all ran to | IQM there ({ci}% CI) |{at}",
-             "|---|---|---|---|---|---|---|---|---|" + "---|" * len(cfg.at_steps)]
+    lines = [
+        f"| env | method | runs | final step | final success (mean, {band}% CI) | AUC | "
+        f"IQM final ({ci}% CI) | step all ran to | IQM there ({ci}% CI) |{at}",
+        "|---|---|---|---|---|---|---|---|---|" + "---|" * len(cfg.at_steps),
+    ]
     for r in rows:
-        cells = "".join(" – |" if r[f"iqm_{s}"] != r[f"iqm_{s}"] else
-                        f" {r[f'iqm_{s}']:.3f} [{r[f'iqm_{s}_low']:.3f}, "
-                        f"{r[f'iqm_{s}_high']:.3f}] |" for s in cfg.at_steps)  # fmt: skip
-        lines.append(f"| {r['env']} | {r['method']} | {r['runs']} | {r['final_step']} | "
-                     f"{r['final_success']:.3f} [{r['final_low']:.3f}, {r['final_high']:.3f}] | "
-                     f"{r['auc']:.3f} | {r['iqm_final']:.3f} [{r['iqm_low']:.3f}, "
-                     f"{r['iqm_high']:.3f}] | {r['common_step']} | {r['iqm_common']:.3f} "
-                     f"[{r['iqm_common_low']:.3f}, {r['iqm_common_high']:.3f}] |{cells}")
+        cells = "".join(
+            " – |"
+            if r[f"iqm_{s}"] != r[f"iqm_{s}"]
+            else f" {r[f'iqm_{s}']:.3f} [{r[f'iqm_{s}_low']:.3f}, {r[f'iqm_{s}_high']:.3f}] |"
+            for s in cfg.at_steps
+        )
+        lines.append(
+            f"| {r['env']} | {r['method']} | {r['runs']} | {r['final_step']} | "
+            f"{r['final_success']:.3f} [{r['final_low']:.3f}, {r['final_high']:.3f}] | "
+            f"{r['auc']:.3f} | {r['iqm_final']:.3f} [{r['iqm_low']:.3f}, "
+            f"{r['iqm_high']:.3f}] | {r['common_step']} | {r['iqm_common']:.3f} "
+            f"[{r['iqm_common_low']:.3f}, {r['iqm_common_high']:.3f}] |{cells}"
+        )
     return "\n".join(lines) + "\n"

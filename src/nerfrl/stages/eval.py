@@ -48,9 +48,13 @@ class Config:
     """Where the encoder runs ("auto" = cuda when available); excluded from the id."""
 
     def __post_init__(self) -> None:
-        check_fields(self, positive=("episodes", "patch_frac", "n_envs"),
-                     nonnegative=("video", "seed"), fraction=("patch_frac",),
-                     choices={"mask_perturb": ("none", "low", "high")})  # fmt: skip
+        check_fields(
+            self,
+            positive=("episodes", "patch_frac", "n_envs"),
+            nonnegative=("video", "seed"),
+            fraction=("patch_frac",),
+            choices={"mask_perturb": ("none", "low", "high")},
+        )
 
 
 PRESETS: dict[str, dict[str, Any]] = {
@@ -92,8 +96,15 @@ def run(cfg: Config, inputs: dict[str, Path], out_dir: Path) -> dict[str, float 
     encoder_dir = Path(inputs["policy.encoder"]) if "policy.encoder" in inputs else None
     n_patches = PERTURBATIONS[cfg.mask_perturb]
     perturb = MaskPerturbation(n_patches, cfg.patch_frac, cfg.seed) if n_patches else None
-    featurizer = make_featurizer(info.env, info.state, info.env_kwargs, encoder_dir,
-                                 str(resolve_device(cfg.device)), info.normalize, perturb)
+    featurizer = make_featurizer(
+        info.env,
+        info.state,
+        info.env_kwargs,
+        encoder_dir,
+        str(resolve_device(cfg.device)),
+        info.normalize,
+        perturb,
+    )
     keep = ("images",) if cfg.video else ()
     keys = tuple(dict.fromkeys(featurizer.keys + keep))
     env_fn = NerfrlEnvFn(info.env, tuple(sorted(info.env_kwargs.items())), keys)
@@ -109,8 +120,16 @@ def run(cfg: Config, inputs: dict[str, Path], out_dir: Path) -> dict[str, float 
 
                 recon = reconstructor(Path(inputs["policy.encoder.pretrain"]), encoder_dir)
             first = TEST_SEED_BASE + 10_000 * cfg.seed
-            eps, frames = test_rollouts(venv, policy, first, cfg.episodes, cfg.video,
-                                        cfg.mask_perturb != "none", cfg.seed, recon)
+            eps, frames = test_rollouts(
+                venv,
+                policy,
+                first,
+                cfg.episodes,
+                cfg.video,
+                cfg.mask_perturb != "none",
+                cfg.seed,
+                recon,
+            )
     finally:
         venv.close()
     if cfg.video:
@@ -122,7 +141,12 @@ def run(cfg: Config, inputs: dict[str, Path], out_dir: Path) -> dict[str, float 
         writer.writeheader()
         writer.writerows(asdict(e) for e in eps)
     summary = Summary.of(eps)
-    metrics = {**asdict(summary), "checkpoint_step": step, "mask_perturb": cfg.mask_perturb,
-               "method": info.method, "env": info.env}
+    metrics = {
+        **asdict(summary),
+        "checkpoint_step": step,
+        "mask_perturb": cfg.mask_perturb,
+        "method": info.method,
+        "env": info.env,
+    }
     (out_dir / "eval.json").write_text(json.dumps(metrics, indent=1))
     return metrics

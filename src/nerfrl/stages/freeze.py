@@ -67,17 +67,29 @@ def run(cfg: Config, inputs: dict[str, Path], out_dir: Path) -> dict:
     spec.pop("n")
     spec.pop("perturbed")
     method = method_label(info["encoder"], info["decoder"])
-    EncoderInfo(encoder=info["encoder"], spec=spec, decoder=info["decoder"],
-                kwargs=info["encoder_kwargs"], method=method, checkpoint=epoch,
-                dim=int(encoder.m_lat * encoder.k),
-                config=json.loads((pre / "config.json").read_text())).write(out_dir)
+    EncoderInfo(
+        encoder=info["encoder"],
+        spec=spec,
+        decoder=info["decoder"],
+        kwargs=info["encoder_kwargs"],
+        method=method,
+        checkpoint=epoch,
+        dim=int(encoder.m_lat * encoder.k),
+        config=json.loads((pre / "config.json").read_text()),
+    ).write(out_dir)
     frozen = FrozenEncoder.load(out_dir, device=str(resolve_device(cfg.device)))
     z = frozen.encode(ds.images, ds.masks, ds.cameras)
     std = z.std(0)
     np.savez(out_dir / "latent_stats.npz", mean=z.mean(0), std=np.where(std > 1e-8, std, 1.0))
     probe = None if ds.keypoints is None else ridge_r2(z, ds.keypoints, ds.episode)
-    metrics = {"epoch": epoch, "dim": frozen.dim, "samples": len(z), "method": method,
-               "latent_std_mean": float(std.mean()), "probe_r2": probe}  # fmt: skip
+    metrics = {
+        "epoch": epoch,
+        "dim": frozen.dim,
+        "samples": len(z),
+        "method": method,
+        "latent_std_mean": float(std.mean()),
+        "probe_r2": probe,
+    }
     if ds.state is not None and ds.keypoints is not None:
         other = load(Path(inputs["probe"])) if "probe" in inputs else None
         probes = object_probes(frozen, ds, z, other, cfg.probe_fit)

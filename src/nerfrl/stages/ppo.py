@@ -11,7 +11,7 @@ import json
 from collections.abc import Mapping
 from dataclasses import asdict, dataclass
 from pathlib import Path
-from typing import Any
+from typing import Any, ClassVar
 
 from nerfrl.errors import ConfigError, as_res, check_fields
 from nerfrl.names import ENV_NAMES, STATES
@@ -52,34 +52,78 @@ class Config:
     normalize: bool = False
     """Standardise latents with the frozen encoder's latent_stats (the paper does not)."""
     n_steps: int = 2048
-    """SB3 PPO rollout length per env (SB3 default); only a test-size knob."""
+    """SB3 PPO rollout length per env (SB3 default)."""
     batch_size: int = 64
-    """SB3 PPO minibatch size (SB3 default); only a test-size knob."""
+    """SB3 PPO minibatch size (SB3 default)."""
+    n_epochs: int = 10
+    """SB3 PPO epochs over each rollout (SB3 default)."""
+    learning_rate: float = 3e-4
+    """SB3 PPO Adam learning rate, constant (SB3 default)."""
+    ent_coef: float = 0.0
+    """SB3 PPO entropy bonus coefficient (SB3 default)."""
+    gamma: float = 0.99
+    """Discount factor (SB3 default)."""
+    gae_lambda: float = 0.95
+    """GAE lambda (SB3 default)."""
     device: str = "auto"
     """Where the encoder runs ("auto" = cuda when available); excluded from the id."""
 
+    LATE_FIELDS: ClassVar[frozenset[str]] = frozenset(
+        {"n_epochs", "learning_rate", "ent_coef", "gamma", "gae_lambda"}
+    )
+
     def __post_init__(self) -> None:
         object.__setattr__(self, "res", as_res(self.res))  # square: an int, so old ids stay
-        check_fields(self, positive=("steps", "n_envs", "eval_every", "eval_episodes",
-                                     "checkpoint_every", "views", "res", "n_steps"),
-                     nonnegative=("seed",), choices={"env": ENV_NAMES, "state": (None, *STATES)})
+        check_fields(
+            self,
+            positive=(
+                "steps",
+                "n_envs",
+                "eval_every",
+                "eval_episodes",
+                "checkpoint_every",
+                "views",
+                "res",
+                "n_steps",
+                "n_epochs",
+                "learning_rate",
+            ),
+            nonnegative=("seed",),
+            choices={"env": ENV_NAMES, "state": (None, *STATES)},
+        )
+        if not (0.0 <= self.ent_coef and 0.0 < self.gamma <= 1.0 and 0.0 <= self.gae_lambda <= 1.0):
+            raise ConfigError(
+                f"ppo: ent_coef = {self.ent_coef}, gamma = {self.gamma}, "
+                f"gae_lambda = {self.gae_lambda}; valid: ent_coef >= 0, "
+                "0 < gamma <= 1, 0 <= gae_lambda <= 1"
+            )
         if self.batch_size < 2 or self.seed >= 1000 or self.n_envs > 1000:
-            raise ConfigError(f"ppo: batch_size = {self.batch_size}, seed = {self.seed}, n_envs = "
-                              f"{self.n_envs}; valid: batch_size >= 2, seed < 1000 and n_envs <= "
-                              "1000 (disjoint env seeds)")  # fmt: skip
+            raise ConfigError(
+                f"ppo: batch_size = {self.batch_size}, seed = {self.seed}, n_envs = "
+                f"{self.n_envs}; valid: batch_size >= 2, seed < 1000 and n_envs <= "
+                "1000 (disjoint env seeds)"
+            )
 
 
 def observation_of(data: Mapping[str, Any]) -> dict[str, Any]:
     """What an encoder run observes, from its encoder's dataset's collect parameters: the same
     views, resolution and shape variant the encoder was trained on (the CLI and experiment
     files both derive an encoder run's inputs here)."""
-    return {"views": int(data["views"]), "res": as_res(data["res"]),
-            "single_shape": bool(data.get("single_shape", False))}  # fmt: skip
+    return {
+        "views": int(data["views"]),
+        "res": as_res(data["res"]),
+        "single_shape": bool(data.get("single_shape", False)),
+    }
 
 
 PRESETS: dict[str, dict[str, Any]] = {
-    "tiny": {"steps": 2048, "eval_every": 1024, "eval_episodes": 5, "checkpoint_every": 1024,
-             "n_steps": 256},
+    "tiny": {
+        "steps": 2048,
+        "eval_every": 1024,
+        "eval_episodes": 5,
+        "checkpoint_every": 1024,
+        "n_steps": 256,
+    },
     # standardised latents: PPO learns from them on more seeds (see docs/representation.md)
     "cpu": {"steps": 300_000, "eval_every": 30_000, "normalize": True},
     "paper": {},  # the defaults are the paper's
@@ -105,8 +149,9 @@ def check_config(cfg: Config, spec: dict[str, Any] | None) -> None:
         have = {"env": spec.get("env"), "views": spec.get("views"), "res": as_res(spec.get("res"))}
         bad = [f"{k}: config {want[k]} vs encoder {have[k]}" for k in want if want[k] != have[k]]
         if bad:
-            raise ConfigError("ppo config does not match the encoder's input spec: "
-                             + "; ".join(bad))
+            raise ConfigError(
+                "ppo config does not match the encoder's input spec: " + "; ".join(bad)
+            )
 
 
 def run(cfg: Config, inputs: dict[str, Path], out_dir: Path) -> dict[str, float | int | str]:
@@ -122,8 +167,9 @@ def run(cfg: Config, inputs: dict[str, Path], out_dir: Path) -> dict[str, float 
     spec = None if meta is None else meta.spec
     check_config(cfg, spec)
     kwargs = env_kwargs(cfg.views, cfg.res, cfg.single_shape, cfg.state)
-    featurizer = make_featurizer(cfg.env, cfg.state, kwargs, encoder_dir,
-                                 str(resolve_device(cfg.device)), cfg.normalize)  # fmt: skip
+    featurizer = make_featurizer(
+        cfg.env, cfg.state, kwargs, encoder_dir, str(resolve_device(cfg.device)), cfg.normalize
+    )
     env_fn = NerfrlEnvFn(cfg.env, tuple(sorted(kwargs.items())), featurizer.keys)
     s = TrainSettings.of(cfg)
     if cfg.state == "random":
@@ -132,17 +178,33 @@ def run(cfg: Config, inputs: dict[str, Path], out_dir: Path) -> dict[str, float 
         result = train(env_fn, featurizer, s, out_dir, cfg.n_envs)
     write_curve(result.curve, out_dir)
     label = method_label(cfg.state, meta)
-    plot_run([p.step for p in result.curve], [p.success_rate for p in result.curve],
-             [p.mean_return for p in result.curve], out_dir / "curve.png",
-             f"{cfg.env}: {label} (seed {cfg.seed})")
+    plot_run(
+        [p.step for p in result.curve],
+        [p.success_rate for p in result.curve],
+        [p.mean_return for p in result.curve],
+        out_dir / "curve.png",
+        f"{cfg.env}: {label} (seed {cfg.seed})",
+    )
     (out_dir / "checkpoints.json").write_text(
-        json.dumps([asdict(c) for c in result.checkpoints], indent=1))
-    encoder = None if meta is None else {
-        "encoder": meta.encoder, "decoder": meta.decoder,
-        "spec": {k: v for k, v in meta.spec.items() if k != "cameras"}}
+        json.dumps([asdict(c) for c in result.checkpoints], indent=1)
+    )
+    encoder = (
+        None
+        if meta is None
+        else {
+            "encoder": meta.encoder,
+            "decoder": meta.decoder,
+            "spec": {k: v for k, v in meta.spec.items() if k != "cameras"},
+        }
+    )
     PolicyInfo(asdict(cfg), label, encoder, featurizer.dim, kwargs).write(out_dir)
     success = [p.success_rate for p in result.curve]
-    return {"final_success": success[-1], "best_success": max(success),
-            "final_return": result.curve[-1].mean_return, "steps": result.steps,
-            "steps_per_s": round(result.steps_per_s, 2), "seconds": round(result.seconds, 2),
-            "method": label}
+    return {
+        "final_success": success[-1],
+        "best_success": max(success),
+        "final_return": result.curve[-1].mean_return,
+        "steps": result.steps,
+        "steps_per_s": round(result.steps_per_s, 2),
+        "seconds": round(result.seconds, 2),
+        "method": label,
+    }

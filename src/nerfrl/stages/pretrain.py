@@ -77,25 +77,65 @@ class Config:
 
         check_fields(
             self,
-            positive=("batch", "lr", "lr_final", "rays", "samples", "latent", "width", "depth",
-                      "hidden", "val_samples", "checkpoints", "grid", "field_features",
-                      "plane_channels"),
-            nonnegative=("epochs", "dilate", "freqs", "embed", "field_cube", "enc_res",
-                         "mask_weight", "warmup", "steps", "max_minutes", "curl_view",
-                         "report_every", "report_geometry", "seed", "cache_mb"),
+            positive=(
+                "batch",
+                "lr",
+                "lr_final",
+                "rays",
+                "samples",
+                "latent",
+                "width",
+                "depth",
+                "hidden",
+                "val_samples",
+                "checkpoints",
+                "grid",
+                "field_features",
+                "plane_channels",
+            ),
+            nonnegative=(
+                "epochs",
+                "dilate",
+                "freqs",
+                "embed",
+                "field_cube",
+                "enc_res",
+                "mask_weight",
+                "warmup",
+                "steps",
+                "max_minutes",
+                "curl_view",
+                "report_every",
+                "report_geometry",
+                "seed",
+                "cache_mb",
+            ),
             fraction=("fg_fraction", "val_fraction", "ema"),
-            choices={"cnn": ("resnet18", "convnet"), "cnn_width": (8, 16, 32, 64),
-                     "pool": ("mean", "flatten"),
-                     "condition": CONDITIONS, "balance": BALANCES, "merge": MERGES, "field": FIELDS,
-                     "plane_res": (8, 16, 32, 64, 128), "loader": LOADERS},
-        )  # fmt: skip
+            choices={
+                "cnn": ("resnet18", "convnet"),
+                "cnn_width": (8, 16, 32, 64),
+                "pool": ("mean", "flatten"),
+                "condition": CONDITIONS,
+                "balance": BALANCES,
+                "merge": MERGES,
+                "field": FIELDS,
+                "plane_res": (8, 16, 32, 64, 128),
+                "loader": LOADERS,
+            },
+        )
         validate(self.encoder, self.decoder, self.norm)
 
 
 # The cpu preset's door entry (docs/representation.md: the posed tri-plane field, 128 rays a
 # scene, the learning rate decayed to a tenth); door-parts takes it with 8 scenes a step.
-_CPU_DOOR: dict[str, object] = {"field": "triplane", "width": 64, "rays": 128, "lr_final": 0.1,
-                                "pose": True, "steps": 3000}  # fmt: skip
+_CPU_DOOR: dict[str, object] = {
+    "field": "triplane",
+    "width": 64,
+    "rays": 128,
+    "lr_final": 0.1,
+    "pose": True,
+    "steps": 3000,
+}
 
 # A preset block "decoder=NAME" applies to that decoder's runs (after the env's block).
 PRESET_KEYS = ("decoder",)
@@ -103,43 +143,91 @@ PRESET_KEYS = ("decoder",)
 # tiny: a smoke test in seconds. cpu: what learns most per step on a 2-core CPU, with step
 # budgets (docs/representation.md). paper: the authors' architecture and loss region.
 PRESETS: dict[str, dict[str, object]] = {
-    "tiny": {"epochs": 3, "rays": 64, "samples": 16, "width": 64, "depth": 3, "grid": 8,
-             "field_cube": 0.0, "fg_fraction": 0.8, "lr": 1e-3, "val_samples": 8,
-             "checkpoints": (1, 2)},
-    "cpu": {"epochs": 6, "batch": 12, "lr": 1e-3, "warmup": 200, "ema": 0.99, "rays": 64,
-            "samples": 32, "width": 128, "depth": 4, "freqs": 4, "condition": "every",
-            "rgb_bias": 0.0, "cnn": "convnet", "pool": "flatten", "enc_res": 0, "norm": "group",
-            "merge": "concat",
-            # width 8: door PPO 0.93, 0.97 at 61,440 (width 32: 0.43, 0.80), probes 0.70 (0.65),
-            # +4.20 dB (+5.10); PPO at 0.56-0.70 of keypoint PPO (width 32: 0.35; docs/speed.md)
-            "cnn_width": 8,
-            "balance": "objects", "dilate": 10, "mask_weight": 1.0, "fg_fraction": 0.8,
-            "field_cube": 0.0, "report_every": 300, "report_geometry": 4,
-            # comp.+field: a 16^3 grid of 16 features, 4.9 ms per observation on one core (the
-            # paper's 40^3 of 32: 137 ms; bench_models.py)
-            "grid": 16, "field_features": 16,
-            "checkpoints": (1, 2, 4, 6),
-            # each budget: the study's minutes at the steps/s it assumes (docs/speed.md)
-            # door: 15 minutes of one core at ~3.3 steps/s (width 8); CURL makes 32 steps/s
-            # there, so the NeRF's core-minutes are ten times the steps
-            "door": {**_CPU_DOOR,
-                     "decoder=curl": {"epochs": 50, "steps": 30000, "report_every": 3000}},
-            # door-parts: 8 scenes a step, 1.7x the steps a minute of 12 (docs/representation.md)
-            "door-parts": {**_CPU_DOOR, "batch": 8},
-            # push: 45 minutes at ~1.0 steps/s
-            "push": {"epochs": 4, "checkpoints": (1, 2, 4), "steps": 2800},
-            # mug: the door's posed tri-plane field and lr decay; 45 minutes at ~1.7 steps/s;
-            # CURL: the width-8 NeRF's 17.6 minutes (42,000 steps: 16.6 minutes on one core)
-            "mug": {"field": "triplane", "width": 64, "lr_final": 0.1, "epochs": 16,
-                    "checkpoints": (4, 8, 16), "pose": True, "steps": 4500,
-                    "decoder=curl": {"epochs": 140, "steps": 42000, "report_every": 4200}}},
+    "tiny": {
+        "epochs": 3,
+        "rays": 64,
+        "samples": 16,
+        "width": 64,
+        "depth": 3,
+        "grid": 8,
+        "field_cube": 0.0,
+        "fg_fraction": 0.8,
+        "lr": 1e-3,
+        "val_samples": 8,
+        "checkpoints": (1, 2),
+    },
+    "cpu": {
+        "epochs": 6,
+        "batch": 12,
+        "lr": 1e-3,
+        "warmup": 200,
+        "ema": 0.99,
+        "rays": 64,
+        "samples": 32,
+        "width": 128,
+        "depth": 4,
+        "freqs": 4,
+        "condition": "every",
+        "rgb_bias": 0.0,
+        "cnn": "convnet",
+        "pool": "flatten",
+        "enc_res": 0,
+        "norm": "group",
+        "merge": "concat",
+        # width 8: door PPO 0.93, 0.97 at 61,440 (width 32: 0.43, 0.80), probes 0.70 (0.65),
+        # +4.20 dB (+5.10); PPO at 0.56-0.70 of keypoint PPO (width 32: 0.35; docs/speed.md)
+        "cnn_width": 8,
+        "balance": "objects",
+        "dilate": 10,
+        "mask_weight": 1.0,
+        "fg_fraction": 0.8,
+        "field_cube": 0.0,
+        "report_every": 300,
+        "report_geometry": 4,
+        # comp.+field: a 16^3 grid of 16 features, 4.9 ms per observation on one core (the
+        # paper's 40^3 of 32: 137 ms; bench_models.py)
+        "grid": 16,
+        "field_features": 16,
+        "checkpoints": (1, 2, 4, 6),
+        # each budget: the study's minutes at the steps/s it assumes (docs/speed.md)
+        # door: 15 minutes of one core at ~3.3 steps/s (width 8); CURL makes 32 steps/s
+        # there, so the NeRF's core-minutes are ten times the steps
+        "door": {**_CPU_DOOR, "decoder=curl": {"epochs": 50, "steps": 30000, "report_every": 3000}},
+        # door-parts: 8 scenes a step, 1.7x the steps a minute of 12 (docs/representation.md)
+        "door-parts": {**_CPU_DOOR, "batch": 8},
+        # push: 45 minutes at ~1.0 steps/s
+        "push": {"epochs": 4, "checkpoints": (1, 2, 4), "steps": 2800},
+        # mug: the door's posed tri-plane field and lr decay; 45 minutes at ~1.7 steps/s;
+        # CURL: the width-8 NeRF's 17.6 minutes (42,000 steps: 16.6 minutes on one core)
+        "mug": {
+            "field": "triplane",
+            "width": 64,
+            "lr_final": 0.1,
+            "epochs": 16,
+            "checkpoints": (4, 8, 16),
+            "pose": True,
+            "steps": 4500,
+            "decoder=curl": {"epochs": 140, "steps": 42000, "report_every": 4200},
+        },
+    },
     # the defaults are the paper's; this adds what only the authors' code says: its mask dilation
     # (29 px at 180 px) at the resolution the paper collect renders
-    "paper": {"pool": "flatten", "enc_res": 0, "hidden": 128, "width": 300, "depth": 3,
-              "freqs": 0, "embed": 64, "sigma_bias": 0.0, "rgb_bias": 0.0,
-              "mug": {"dilate": 29}, "push": {"dilate": 24}, "door": {"dilate": 24},
-              "door-parts": {"dilate": 24}},
-}  # fmt: skip
+    "paper": {
+        "pool": "flatten",
+        "enc_res": 0,
+        "hidden": 128,
+        "width": 300,
+        "depth": 3,
+        "freqs": 0,
+        "embed": 64,
+        "sigma_bias": 0.0,
+        "rgb_bias": 0.0,
+        "mug": {"dilate": 29},
+        "push": {"dilate": 24},
+        "door": {"dilate": 24},
+        "door-parts": {"dilate": 24},
+    },
+}
 
 
 def run(cfg: Config, inputs: dict[str, Path], out_dir: Path) -> dict:

@@ -34,8 +34,9 @@ class Config:
     device: str = "auto"  # auto | cpu | cuda (not part of the artifact id)
 
     def __post_init__(self) -> None:
-        check_fields(self, positive=("frames",),
-                     nonnegative=("sample", "views", "geometry", "mesh_level"))  # fmt: skip
+        check_fields(
+            self, positive=("frames",), nonnegative=("sample", "views", "geometry", "mesh_level")
+        )
         if self.mesh_res < 8:
             raise ConfigError(f"render: mesh_res = {self.mesh_res} is invalid; valid: >= 8")
 
@@ -79,8 +80,10 @@ def check(cfg: Config, inputs: dict[str, Path]) -> None:
     info = json.loads((Path(inputs["pretrain"]) / "model.json").read_text())
     if not DECODERS[info["decoder"]].cls.has_field:
         fields = [k for k, d in DECODERS.items() if d.cls.has_field]
-        raise ConfigError(f"render needs a decoder with a 3D field ({', '.join(fields)}), "
-                          f"this artifact has {info['decoder']!r}")  # fmt: skip
+        raise ConfigError(
+            f"render needs a decoder with a 3D field ({', '.join(fields)}), "
+            f"this artifact has {info['decoder']!r}"
+        )
     checkpoint_epoch(Path(inputs["pretrain"]), cfg.checkpoint)  # one that exists
     images = zarr.open_group(Path(inputs["pretrain.data"]) / "data.zarr", mode="r")["images"]
     n, v = images.shape[:2]
@@ -132,10 +135,13 @@ def run(cfg: Config, inputs: dict[str, Path], out_dir: Path) -> dict:
                 parts += list(dec.render_objects(z, orbit)[0])
             frames = to_u8(torch.cat(parts, 2))  # [F, H, W * (1 + m), 3]
             scale = max(1, 256 // res[0])
-            imgs = [Image.fromarray(f).resize((f.shape[1] * scale, f.shape[0] * scale),
-                                              Image.NEAREST) for f in frames]  # fmt: skip
-            imgs[0].save(out_dir / "orbit.gif", save_all=True, append_images=imgs[1:],
-                         duration=80, loop=0)  # fmt: skip
+            imgs = [
+                Image.fromarray(f).resize((f.shape[1] * scale, f.shape[0] * scale), Image.NEAREST)
+                for f in frames
+            ]
+            imgs[0].save(
+                out_dir / "orbit.gif", save_all=True, append_images=imgs[1:], duration=80, loop=0
+            )
             Image.fromarray(np.concatenate(list(frames), 0)).save(out_dir / "orbit.png")
             n_frames = len(imgs)
     metrics = {"epoch": epoch, "views": len(views), "frames": n_frames, "objects": int(z.shape[1])}
@@ -177,7 +183,8 @@ def meshes(cfg: Config, decoder, encoder, ds, pre: Path, out_dir: Path) -> dict:
     gt = truth(cfg.sample)
     mesh.plot_meshes(ex, gt, ds.cameras[cfg.sample], ds.spec.res, out_dir / "mesh.png")
     out: dict[str, float | int] = {
-        "watertight": sum(bool(m["watertight"]) for m in listing.values())}
+        "watertight": sum(bool(m["watertight"]) for m in listing.values())
+    }
     for name, surface in ex.objects.items():
         one = mesh.object_metrics(surface, gt[name], ex.grid)
         out |= {f"sample_{k}_{name}": v for k, v in one.items()}
@@ -189,12 +196,21 @@ def meshes(cfg: Config, decoder, encoder, ds, pre: Path, out_dir: Path) -> dict:
         first = np.unique(ds.episode[pool], return_index=True)[1]
         rest = np.setdiff1d(np.arange(len(pool)), first)  # more than one per episode if short
         idx = pool[np.sort(np.concatenate([first, rest])[: cfg.geometry])]
-        report = mesh.geometry_report(decoder, latents(idx), [truth(int(i)) for i in idx],
-                                      objects, cfg.mesh_res, level)  # fmt: skip
-        (out_dir / "geometry.json").write_text(json.dumps(
-            {"samples": idx.tolist(), "held_out": held_out, "mesh_res": cfg.mesh_res,
-             "level": ex.level, **report},
-            indent=1))  # fmt: skip
+        report = mesh.geometry_report(
+            decoder, latents(idx), [truth(int(i)) for i in idx], objects, cfg.mesh_res, level
+        )
+        (out_dir / "geometry.json").write_text(
+            json.dumps(
+                {
+                    "samples": idx.tolist(),
+                    "held_out": held_out,
+                    "mesh_res": cfg.mesh_res,
+                    "level": ex.level,
+                    **report,
+                },
+                indent=1,
+            )
+        )
         out |= {"geometry_samples": len(idx), **report}
     env.close()
     return out

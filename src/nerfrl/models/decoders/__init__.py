@@ -25,8 +25,10 @@ class DecoderSpec:
 
 
 DECODER_CLASSES: dict[str, type[Decoder]] = {
-    "nerf": NerfDecoder, "conv": ConvDecoder, "contrastive": ContrastiveDecoder,
-}  # fmt: skip
+    "nerf": NerfDecoder,
+    "conv": ConvDecoder,
+    "contrastive": ContrastiveDecoder,
+}
 
 
 DECODERS: dict[str, DecoderSpec] = {
@@ -38,5 +40,12 @@ DECODERS: dict[str, DecoderSpec] = {
     "multi-curl": DecoderSpec("contrastive", True, ("image", "field"), pairs="views"),  # TCN pairs
 }
 
-__all__ = ["DECODERS", "DECODER_CLASSES", "ContrastiveDecoder", "ConvDecoder", "Decoder",
-           "DecoderSpec", "NerfDecoder"]
+__all__ = [
+    "DECODERS",
+    "DECODER_CLASSES",
+    "ContrastiveDecoder",
+    "ConvDecoder",
+    "Decoder",
+    "DecoderSpec",
+    "NerfDecoder",
+]

@@ -39,8 +39,9 @@ class Decoder(nn.Module):
         """z [B, m, k]; cameras [B, V, 3, 4] -> images [B, V, H, W, 3] in [0, 1]."""
         raise self._lacks("reconstructs")
 
-    def render_rays(self, z: Tensor, origins: Tensor, dirs: Tensor,
-                    perturb: bool) -> tuple[Tensor, Tensor]:  # fmt: skip
+    def render_rays(
+        self, z: Tensor, origins: Tensor, dirs: Tensor, perturb: bool
+    ) -> tuple[Tensor, Tensor]:
         """z [B, m, k]; origins, dirs [B, R, 3] -> colour [B, R, 3], opacity [B, m, R]."""
         raise self._lacks("renders_rays")
 

@@ -52,9 +52,7 @@ class ContrastiveDecoder(Decoder):
             both = [torch.cat([batch.images, batch.masks.movedim(2, -1)], -1) for _ in range(2)]
             pad = max(1, round(self.shift * batch.images.shape[-2]))  # 4 px at 64 px, as CURL
             crops = [random_crop(x, pad) for x in both]
-            return tuple(
-                (c[..., :3], c[..., 3:].movedim(-1, 2), batch.cameras) for c in crops
-            )  # type: ignore[return-value]
+            return tuple((c[..., :3], c[..., 3:].movedim(-1, 2), batch.cameras) for c in crops)  # type: ignore[return-value]
         if batch.perturbed_images is not None:
             pert = (batch.perturbed_images, batch.perturbed_masks, batch.perturbed_cameras)
             return obs, pert  # type: ignore[return-value]

@@ -39,16 +39,16 @@ class MlpField(nn.Module):
     def __init__(self, latent: int, cfg: MlpConfig) -> None:
         super().__init__()
         if cfg.condition not in CONDITIONS:
-            raise ValueError(f"unknown condition {cfg.condition!r}; "
-                             f"valid: {', '.join(CONDITIONS)}")  # fmt: skip
+            raise ValueError(f"unknown condition {cfg.condition!r}; valid: {', '.join(CONDITIONS)}")
         self.freqs, self.width, width, embed = cfg.freqs, cfg.width, cfg.width, cfg.embed
         d_x = 3 * (1 + 2 * cfg.freqs)
         self.embed = nn.Sequential(nn.Linear(d_x, embed), nn.ReLU()) if embed else nn.Identity()
         self.inp = nn.Linear(embed or d_x, width)
         self.every, self.film = cfg.condition in ("every", "film"), cfg.condition == "film"
         per_layer = 2 if self.film else 1  # film: a scale beside every shift
-        self.lat = nn.Linear(latent, width * (cfg.depth * per_layer if self.every else 1),
-                             bias=False)
+        self.lat = nn.Linear(
+            latent, width * (cfg.depth * per_layer if self.every else 1), bias=False
+        )
         self.hidden = nn.ModuleList(nn.Linear(width, width) for _ in range(cfg.depth - 1))
         self.out = FieldHead(width, cfg.sigma_bias, cfg.rgb_bias)
 

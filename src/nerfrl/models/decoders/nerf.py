@@ -53,8 +53,14 @@ class NerfDecoder(Decoder):
     renders_objects: ClassVar[bool] = True
     has_field: ClassVar[bool] = True
 
-    def __init__(self, latent: int, res: tuple[int, int] | list[int],
-                 workspace: list[list[float]], cfg: NerfConfig, chunk: int = 2048) -> None:
+    def __init__(
+        self,
+        latent: int,
+        res: tuple[int, int] | list[int],
+        workspace: list[list[float]],
+        cfg: NerfConfig,
+        chunk: int = 2048,
+    ) -> None:
         super().__init__()
         self.sampler = PixelSampler.of(cfg)
         self.res = (int(res[0]), int(res[1]))
@@ -96,8 +102,9 @@ class NerfDecoder(Decoder):
         share = sigma / total.clamp_min(1e-10)
         return colour, (share * weights).sum(-1).movedim(0, 1)
 
-    def sample_pixels(self, masks: Tensor, cameras: Tensor, images: Tensor | None = None,
-                      rays: int = 0) -> Tensor:
+    def sample_pixels(
+        self, masks: Tensor, cameras: Tensor, images: Tensor | None = None, rays: int = 0
+    ) -> Tensor:
         """Training pixels of one view per scene (`sampling.PixelSampler` in this box):
         masks [B, m, H, W]; cameras [B, 3, 4]; images [B, H, W, 3] -> indices [B, rays]."""
         return self.sampler(masks, cameras, self.lo, self.hi, images, rays)

@@ -81,8 +81,9 @@ class PixelSampler:
         """The sampler a pretrain Config describes."""
         return cls(cfg.rays, cfg.fg_fraction, cfg.dilate, cfg.balance)
 
-    def region(self, masks: Tensor, hit: Tensor,
-               images: Tensor | None = None) -> tuple[Tensor, Tensor]:  # fmt: skip
+    def region(
+        self, masks: Tensor, hit: Tensor, images: Tensor | None = None
+    ) -> tuple[Tensor, Tensor]:
         """The loss region and the density its rays are drawn from.
 
         masks [B, m, H, W]; hit [B, H*W] (the pixel's ray crosses the box); images
@@ -103,8 +104,15 @@ class PixelSampler:
         present = (shares.sum(2) > 0).float().sum(1, keepdim=True).clamp_min(1)
         return region, shares.sum(1) / present
 
-    def __call__(self, masks: Tensor, cameras: Tensor, lo: Tensor, hi: Tensor,
-                 images: Tensor | None = None, rays: int = 0) -> Tensor:
+    def __call__(
+        self,
+        masks: Tensor,
+        cameras: Tensor,
+        lo: Tensor,
+        hi: Tensor,
+        images: Tensor | None = None,
+        rays: int = 0,
+    ) -> Tensor:
         """masks [B, m, H, W]; cameras [B, 3, 4]; the box lo, hi [3]; images [B, H, W, 3] or
         None; rays: per row (0: `self.rays`) -> pixel indices [B, rays] (row-major H x W)."""
         h, w = masks.shape[-2:]

@@ -46,13 +46,21 @@ class TriplaneField(nn.Module):
         ups, ch, size = [], 128, 4
         while size < res:
             nxt = max(c * 2, ch // 2)
-            ups += [nn.Upsample(scale_factor=2, mode="bilinear"), nn.Conv2d(ch, nxt, 3, padding=1),
-                    nn.ReLU()]  # fmt: skip
+            ups += [
+                nn.Upsample(scale_factor=2, mode="bilinear"),
+                nn.Conv2d(ch, nxt, 3, padding=1),
+                nn.ReLU(),
+            ]
             ch, size = nxt, size * 2
         self.up = nn.Sequential(*ups, nn.Conv2d(ch, 3 * c, 1))
         w = cfg.width
-        self.mlp = nn.Sequential(nn.Linear(c, w), nn.ReLU(), nn.Linear(w, w), nn.ReLU(),
-                                 FieldHead(w, cfg.sigma_bias, cfg.rgb_bias))  # fmt: skip
+        self.mlp = nn.Sequential(
+            nn.Linear(c, w),
+            nn.ReLU(),
+            nn.Linear(w, w),
+            nn.ReLU(),
+            FieldHead(w, cfg.sigma_bias, cfg.rgb_bias),
+        )
 
     def planes(self, z: Tensor) -> Tensor:
         """z [B, m, k] -> planes [B * m, 3, C, R, R]."""
@@ -66,8 +74,9 @@ class TriplaneField(nn.Module):
         feats = torch.zeros(())
         for i, (u, v) in enumerate(PAIRS):
             grid = x[:, None, :, [u, v]]  # [N, 1, P, 2]: grid_sample's (x, y) = (col, row)
-            feats = feats + F.grid_sample(planes[:, i], grid, mode="bilinear",
-                                          padding_mode="border", align_corners=False)
+            feats = feats + F.grid_sample(
+                planes[:, i], grid, mode="bilinear", padding_mode="border", align_corners=False
+            )
         return self.mlp(feats[:, :, 0].transpose(1, 2))
 
     def forward(self, x: Tensor, z: Tensor) -> tuple[Tensor, Tensor]:

@@ -48,20 +48,27 @@ class FieldEncoder(nn.Module):
         )
         f = features
         self.cnn2d = nn.Sequential(
-            nn.Conv2d(4, f, 3, 1, 1), nn.ReLU(),
-            nn.Conv2d(f, f, 3, 2, 1), nn.ReLU(),
-            nn.Conv2d(f, f, 3, 1, 1), nn.ReLU(),
+            nn.Conv2d(4, f, 3, 1, 1),
+            nn.ReLU(),
+            nn.Conv2d(f, f, 3, 2, 1),
+            nn.ReLU(),
             nn.Conv2d(f, f, 3, 1, 1),
-        )  # fmt: skip
+            nn.ReLU(),
+            nn.Conv2d(f, f, 3, 1, 1),
+        )
         self.cnn3d = nn.Sequential(
-            nn.Conv3d(f + 1, 32, 3, 2, 1), nn.ReLU(),
-            nn.Conv3d(32, 64, 3, 2, 1), nn.ReLU(),
-            nn.Conv3d(64, 64, 3, 2, 1), nn.ReLU(),
+            nn.Conv3d(f + 1, 32, 3, 2, 1),
+            nn.ReLU(),
+            nn.Conv3d(32, 64, 3, 2, 1),
+            nn.ReLU(),
+            nn.Conv3d(64, 64, 3, 2, 1),
+            nn.ReLU(),
             nn.AdaptiveAvgPool3d(4),
             nn.Flatten(),
-            nn.Linear(64 * 64, 256), nn.ReLU(),
+            nn.Linear(64 * 64, 256),
+            nn.ReLU(),
             nn.Linear(256, self.k),
-        )  # fmt: skip
+        )
 
     def feature_grid(self, images: Tensor, masks: Tensor, cameras: Tensor) -> Tensor:
         """images [B, V, H, W, 3]; masks [B, V, m', H, W]; cameras [B, V, 3, 4]

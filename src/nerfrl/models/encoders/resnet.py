@@ -40,8 +40,15 @@ class Conv(nn.Conv2d):
         if torch.is_grad_enabled() or h * w > kh * kw:
             return super().forward(x)
         weight, bias = self.weight, self.bias
-        key = (h, w, x.dtype, weight.device, weight.data_ptr(), weight._version,
-               None if bias is None else bias._version)  # fmt: skip
+        key = (
+            h,
+            w,
+            x.dtype,
+            weight.device,
+            weight.data_ptr(),
+            weight._version,
+            None if bias is None else bias._version,
+        )
         if key not in self._dense:
             n = self.in_channels * h * w
             basis = torch.eye(n, dtype=x.dtype, device=x.device).reshape(n, -1, h, w)
@@ -60,8 +67,11 @@ def fuse_batchnorm(module: nn.Module) -> None:
     pass over memory less per layer. GroupNorm layers, which depend on the input, stay."""
     pairs = [(m, "conv1", "bn1") for m in module.modules() if isinstance(m, ResNet18 | BasicBlock)]
     pairs += [(m, "conv2", "bn2") for m in module.modules() if isinstance(m, BasicBlock)]
-    pairs += [(m.down, "0", "1") for m in module.modules()
-              if isinstance(m, BasicBlock) and isinstance(m.down, nn.Sequential)]  # fmt: skip
+    pairs += [
+        (m.down, "0", "1")
+        for m in module.modules()
+        if isinstance(m, BasicBlock) and isinstance(m.down, nn.Sequential)
+    ]
     for parent, conv, bn in pairs:
         norm = getattr(parent, bn)
         if isinstance(norm, nn.BatchNorm2d):
