@@ -24,8 +24,8 @@ from common import report
 from nerfrl import stages
 from nerfrl.envs.door import DoorEnv
 from nerfrl.models.decoders.nerf import NerfDecoder
+from nerfrl.models.device import resolve_device, set_threads
 from nerfrl.models.mesh import Grid, extract, field_values
-from nerfrl.models.train import resolve_device, set_threads
 
 OBJECTS = ("door", "pusher")
 LATENT = 64

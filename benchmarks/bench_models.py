@@ -26,9 +26,10 @@ from common import report
 from nerfrl import stages
 from nerfrl.models import nerf
 from nerfrl.models.decoders.nerf import NerfDecoder
-from nerfrl.models.encoders import FieldEncoder, ImageEncoder
+from nerfrl.models.device import resolve_device, set_threads
+from nerfrl.models.encoders.field import FieldEncoder
+from nerfrl.models.encoders.image import ImageEncoder
 from nerfrl.models.frozen import FrozenEncoder
-from nerfrl.models.train import resolve_device, set_threads
 
 WORKSPACE = [[-0.25, -0.25, 0.0], [0.25, 0.25, 0.5]]
 _CPU = stages.load("pretrain").make_config("cpu", env="door", encoder="field")

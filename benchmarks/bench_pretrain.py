@@ -31,7 +31,7 @@ def main() -> int:
     parser.add_argument("--limit", type=float, default=7.0, help="training minutes to run")
     parser.add_argument("--n", type=int, default=2000, help="door samples to train on")
     args = parser.parse_args()
-    torch.set_num_threads(1)  # as experiments/cpu-representation.sh runs it: one core
+    torch.set_num_threads(1)  # as a pinned study job runs it: one core
     with tempfile.TemporaryDirectory() as d:
         data = Path(d) / "collect"
         collect.run(collect.Config(env="door", n=args.n, seed=0), {}, data)

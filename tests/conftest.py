@@ -13,8 +13,9 @@ import pytest
 
 from nerfrl import stages
 from nerfrl.cli import main
-from nerfrl.models.data import Dataset, load, write_synthetic
+from nerfrl.models.data import Dataset, load
 from nerfrl.stages.pretrain import Config
+from tests.models.spheres import write_synthetic
 
 PPO = ("--steps", "128", "--eval-every", "64", "--eval-episodes", "1", "--n-envs", "1")
 # The cpu preset's image backbone: at the tests' 16 px a tenth of ResNet-18's time (13 s -> 1 s

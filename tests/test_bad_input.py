@@ -85,8 +85,45 @@ def test_bad_input_is_one_line_exit_2_and_leaves_the_store(
     assert snapshot(store) == before
 
 
-def test_at_least_25_kinds_of_bad_input() -> None:
-    assert len({(a[0], m) for a, m in CASES}) >= 25
+# The cases that name no artifact of the chain: they need only a store, so the fast suite runs
+# them too (the parametrized test above runs every case against the chain).
+STANDALONE = [(a, m) for a, m in CASES if not any("{" in x for x in a)]
+
+
+def test_bad_input_without_the_chain_is_one_line_exit_2_even_quiet(tmp_path: Path) -> None:
+    """On a store holding an artifact, every standalone bad input exits 2 with one line naming
+    the problem and no traceback, the same line under --quiet, and the store stays as it was:
+    no artifact, work folder or lock appears."""
+    from nerfrl.store import Store
+    from tests import toy_stages
+    from tests.toy_stages import SourceConfig
+
+    store = tmp_path / "store"
+    store.mkdir()
+    toy_stages.load("toy_source").run(Store(store), SourceConfig(n=2), {})
+    before = snapshot(store)
+    assert {a[0] for a, _ in STANDALONE} >= {"collect", "pretrain", "ppo", "run", "show"}
+    for args, message in STANDALONE:
+        for quiet in ((), ("--quiet",)):
+            code, out, err = run_cli(store, *quiet, *args)
+            lines = err.strip().splitlines()
+            assert code == 2, (args, err)
+            assert len(lines) == 1 and lines[0].startswith("error: "), (args, err)
+            assert message in lines[0] and "Traceback" not in err, (args, err)
+            assert out == "", (args, out)
+            assert snapshot(store) == before, args
+
+
+def test_bad_input_exits_2_from_the_shell(tmp_path: Path) -> None:
+    """The process's exit status is 2 (what a script sees), stdout is empty and stderr one line."""
+    import subprocess
+    import sys
+
+    cmd = [sys.executable, "-m", "nerfrl", "--store", str(tmp_path), "collect", "cartpole"]
+    done = subprocess.run(cmd, capture_output=True, text=True)
+    assert done.returncode == 2 and done.stdout == "", done
+    assert done.stderr.count("\n") == 1 and "valid: mug, push, door" in done.stderr
+    assert list(tmp_path.iterdir()) == []
 
 
 @pytest.mark.slow

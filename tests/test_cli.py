@@ -48,15 +48,17 @@ def snapshot(root: Path) -> dict[str, bytes]:
 
 
 def test_cli_start_up_imports_no_torch_or_mujoco() -> None:
+    """The CLI and every stage module import (a failing import fails the test) without the
+    heavy libraries, so `nerfrl --help` and `nerfrl ls` answer at once."""
     code = (
         "import sys, nerfrl.cli, nerfrl.stages as s\n"
         "for name in s.STAGES:\n"
-        "    try: s.load(name)\n"
-        "    except ImportError: pass\n"
+        "    s.load(name)\n"
         "heavy = ('torch', 'mujoco', 'stable_baselines3', 'zarr')\n"
         "print(sorted(m for m in heavy if m in sys.modules))"
     )
-    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
+    assert out.returncode == 0, out.stderr
     assert out.stdout.strip() == "[]"
 
 
@@ -151,6 +153,40 @@ def test_missing_store(tmp_path: Path) -> None:
     assert run(file_store, "ls")[0] == 2
 
 
+def _main_in(cwd: Path, monkeypatch: pytest.MonkeyPatch, *args: str) -> tuple[int, str]:
+    """(exit code, stderr) of the CLI run from `cwd`, without --store."""
+    import io
+    from contextlib import redirect_stderr, redirect_stdout
+
+    monkeypatch.chdir(cwd)
+    e = io.StringIO()
+    with redirect_stdout(io.StringIO()), redirect_stderr(e):
+        code = main(list(args))
+    return code, e.getvalue()
+
+
+def test_the_default_store_is_created_on_first_use(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    monkeypatch.delenv("NERFRL_STORE", raising=False)
+    assert _main_in(tmp_path, monkeypatch, "ls") == (0, "")
+    assert (tmp_path / "artifacts").is_dir()
+    toy_stages.load("toy_source").run(Store(tmp_path / "artifacts"), SourceConfig(n=2), {})
+    assert _main_in(tmp_path, monkeypatch, "verify")[0] == 0  # and used as it is from then on
+
+
+def test_a_named_store_that_does_not_exist_stays_an_error(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    monkeypatch.setenv("NERFRL_STORE", str(tmp_path / "typo"))
+    code, err = _main_in(tmp_path, monkeypatch, "ls")
+    assert code == 2 and "typo does not exist" in err
+    monkeypatch.delenv("NERFRL_STORE")
+    code, err = _main_in(tmp_path, monkeypatch, "--store", "elsewhere", "ls")
+    assert code == 2 and "elsewhere does not exist" in err
+    assert sorted(p.name for p in tmp_path.iterdir()) == []  # nothing created
+
+
 @pytest.mark.skipif(os.geteuid() == 0, reason="root writes anywhere")
 def test_unwritable_store(store: Store) -> None:
     store.root.chmod(0o500)
@@ -221,3 +257,65 @@ def test_show_config_prints_each_value_with_its_source_and_builds_nothing(tmp_pa
         ["--store", str(store), "collect", "door", "--preset", "cpu", "--n", "10", "--show-config"]
     )
     assert code == 0 and Store(store).artifacts() == []
+
+
+def fake_ppo_runs(store: Store) -> list[str]:
+    """Two finished keypoint runs on push (seeds 0 and 1), built through the Store API as the
+    ppo stage would lay them out (ppo.json and curve.json), without training anything."""
+    from nerfrl.rl.policy import PolicyInfo
+
+    ppo = stages.load("ppo")
+    ids = []
+    for seed, success in enumerate(([0.0, 0.4, 0.8], [0.1, 0.3, 0.9])):
+        params = {"env": "push", "state": "keypoints", "seed": seed, "steps": 200}
+
+        def write(out: Path, seed: int = seed, success: list[float] = success) -> dict:
+            PolicyInfo({"env": "push", "seed": seed}, "Keypoints", None, 8, {}).write(out)
+            curve = [
+                {"step": s, "success_rate": v, "mean_return": v, "episodes": 0, "eval_episodes": 30}
+                for s, v in zip((0, 100, 200), success, strict=True)
+            ]
+            (out / "curve.json").write_text(json.dumps(curve))
+            return {"final_success": success[-1]}
+
+        result = store.build("ppo", ppo.version, params, {}, write, extra={"env": "push"})
+        ids.append(result.artifact.id)
+    return ids
+
+
+def test_compare_out_copies_the_figures_and_tables(store: Store, tmp_path: Path) -> None:
+    runs = fake_ppo_runs(store)
+    figs = tmp_path / "figs" / "nested"
+    code, out, err = run(store, "compare", *(i[:8] for i in runs), "--out", str(figs))
+    assert code == 0, err
+    (artifact,) = store.artifacts("compare")
+    assert out.strip().splitlines()[-1] == artifact.id
+    assert f"plots copied to {figs}" in err
+    made = {f.name for f in artifact.path.iterdir() if f.name != "manifest.json"}
+    assert {"curves_push.png", "curves_push.svg", "curves_push.pdf", "summary.md"} <= made
+    assert {f.name for f in figs.iterdir()} == made
+    for name in made:
+        assert (figs / name).read_bytes() == (artifact.path / name).read_bytes(), name
+    assert "| push | Keypoints | 2 |" in (figs / "summary.md").read_text()
+    # a second call reuses the artifact and copies it again, over what is there
+    (figs / "summary.md").write_text("stale")
+    code, _, err = run(store, "compare", *runs, "--out", str(figs))
+    assert code == 0 and f"reused {artifact.id}" in err and len(store.artifacts("compare")) == 1
+    assert (figs / "summary.md").read_bytes() == (artifact.path / "summary.md").read_bytes()
+
+
+def test_quiet_silences_the_chatter_not_the_result_or_errors(store: Store, tmp_path: Path) -> None:
+    """--quiet drops the "built", metrics, "reused" and "plots copied" lines on stderr; the id on
+    stdout and a bad input's error line stay."""
+    runs = fake_ppo_runs(store)
+    figs = tmp_path / "figs"
+    code, out, err = run(store, "--quiet", "compare", *runs, "--out", str(figs))
+    (artifact,) = store.artifacts("compare")
+    assert (code, out, err) == (0, artifact.id + "\n", "")
+    assert (figs / "summary.md").exists()
+    assert run(store, "--quiet", "compare", *runs) == (0, artifact.id + "\n", "")
+    code, out, err = run(store, "compare", *runs, "--out", str(figs))
+    assert code == 0 and out == artifact.id + "\n"
+    assert f"reused {artifact.id}" in err and f"plots copied to {figs}" in err
+    code, out, err = run(store, "--quiet", "show", "xyz")
+    assert code == 2 and out == "" and err.startswith("error: malformed artifact id 'xyz'")

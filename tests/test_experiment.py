@@ -14,9 +14,9 @@ from pathlib import Path
 
 import pytest
 
-from nerfrl import experiment
 from nerfrl.cli import main
 from nerfrl.experiment import Experiment, expand
+from nerfrl.names import METHODS
 from nerfrl.stages import ConfigError
 from nerfrl.store import Store
 
@@ -67,17 +67,36 @@ def test_plan_shares_dataset_and_encoders_and_ids_are_stable() -> None:
     by_stage: dict[str, list] = {}
     for n in plan.nodes:
         by_stage.setdefault(n.stage, []).append(n)
-    learned = [m for m in exp.methods if experiment.METHODS[m].state is None]
-    assert len(by_stage["collect"]) == 1  # one dataset per environment for all methods
+    learned = [m for m in exp.methods if METHODS[m].state is None]
+    states = [m for m in exp.methods if METHODS[m].state not in (None, "random")]
+    # one dataset per environment for all methods, but Multi-CURL's perturbed views
+    assert "multi-curl" in learned
+    perturbed = [n for n in by_stage["collect"] if n.cfg.perturbed_views]
+    assert len(by_stage["collect"]) == 2 and len(perturbed) == 1
+    for n in by_stage["pretrain"]:
+        assert n.inputs["data"].cfg.perturbed_views == (n.method == "multi-curl")
     assert len(by_stage["pretrain"]) == len(learned)  # one encoder per method ...
     assert len(by_stage["freeze"]) == len(learned)
-    assert len(by_stage["ppo"]) == len(exp.methods) * len(exp.seeds)  # ... for all seeds
-    frozen = {n.inputs["encoder"].id for n in by_stage["ppo"] if "encoder" in n.inputs}
+    ppo = by_stage["ppo"]  # ... for all seeds; random actions learn nothing: one run
+    assert len(ppo) == (len(learned) + len(states)) * len(exp.seeds) + ("random" in exp.methods)
+    frozen = {n.inputs["encoder"].id for n in ppo if "encoder" in n.inputs}
     assert frozen == {n.id for n in by_stage["freeze"]}
+    assert all(n.env == "mug" and n.seed in exp.seeds for n in ppo)
     again = expand(Experiment.load(ROOT / "experiments" / "paper-mug.toml"))
     assert [n.id for n in again.nodes] == [n.id for n in plan.nodes]
-    # the multi-CURL baseline needs perturbed views, so the shared dataset has them
-    assert by_stage["collect"][0].cfg.perturbed_views
+
+
+def test_untrained_and_probe_data_follow_the_study_scripts() -> None:
+    """The door study's nodes are what its commands were: the untrained encoder is comp.+image
+    pretrained for 0 epochs, and every freeze scores its probes on the [probe_data] dataset."""
+    plan = expand(Experiment.load(ROOT / "experiments" / "cpu-door.toml"))
+    pre = {n.method: n for n in plan.nodes if n.stage == "pretrain"}
+    assert pre["untrained"].cfg.epochs == 0 and pre["comp+image"].cfg.epochs > 0
+    assert (pre["untrained"].cfg.encoder, pre["untrained"].cfg.decoder) == ("image", "comp-nerf")
+    assert pre["untrained"].cfg.cnn_width == pre["comp+image"].cfg.cnn_width == 8
+    probes = {n.inputs["probe"].id for n in plan.nodes if n.stage == "freeze"}
+    (probe,) = [n for n in plan.nodes if n.id in probes]
+    assert (probe.cfg.n, probe.cfg.seed) == (1000, 1)
 
 
 def test_pretrain_nodes_get_the_presets_per_env_entries() -> None:
@@ -292,3 +311,25 @@ def test_dry_run_shows_each_nodes_config_and_where_each_value_came_from(tmp_path
     ppo = text[text.index(" ppo ") :]
     assert "steps = 4096 # file [ppo.comp+image]" in ppo
     assert "views = 4 # encoder's data" in ppo
+
+
+def test_eval_shapes_adds_a_best_checkpoint_eval_per_run_and_split() -> None:
+    plan = expand(Experiment.load(ROOT / "experiments" / "unseen-shapes.toml"))
+    runs = [n for n in plan.nodes if n.stage == "ppo"]
+    evals = [n for n in plan.nodes if n.stage == "eval"]
+    assert all(r.cfg.shapes == "train" for r in runs)
+    assert len(evals) == 2 * len(runs)
+    assert {(e.inputs["policy"].id, e.cfg.shapes) for e in evals} == {
+        (r.id, s) for r in runs for s in ("train", "test")
+    }
+    assert all(e.cfg.mask_perturb == "none" and e.cfg.checkpoint == "best" for e in evals)
+    probes = {n.inputs["probe"].id for n in plan.nodes if n.stage == "freeze"}
+    assert {n.cfg.shapes for n in plan.nodes if n.id in probes} == {"test"}
+
+
+def test_eval_shapes_is_checked() -> None:
+    base = {"envs": ["door"], "methods": ["keypoints"], "preset": "tiny"}
+    with pytest.raises(ConfigError, match="valid: each of train, test, all"):
+        Experiment.from_dict({**base, "eval_shapes": ["train", "train"]})
+    with pytest.raises(ConfigError, match="single-shape"):
+        expand(Experiment.from_dict({**base, "methods": ["pose"], "eval_shapes": ["test"]}))

@@ -78,4 +78,4 @@ def test_a_fields_comment_lines_below_it_continue_its_doc() -> None:
     assert docs["after"] == "its own doc" and docs["last"] == "the last"
     text = CliRunner().invoke(app, ["pretrain", "--help"], env={"COLUMNS": "400"}).output
     balance = next(line for line in text.splitlines() if "--balance" in line)
-    assert "colours" in balance  # the choice on the comment's second line
+    assert "equal share" in balance  # words on the comment's second line

@@ -1,6 +1,6 @@
-"""The package's import arrows point one way: cli -> experiment -> stages -> (envs | models | rl
-| plots) -> store, with the small shared modules (errors, names, progress, flags) open to all
-and no stage importing another stage. Imports inside functions count too."""
+"""The package's import arrows point one way: cli -> (page | board) -> experiment -> stages ->
+(envs | models | rl | plots) -> store, with the small shared modules (errors, names, progress,
+flags) open to all and no stage importing another stage. Imports inside functions count too."""
 
 from __future__ import annotations
 
@@ -11,6 +11,8 @@ SRC = Path(__file__).resolve().parents[1] / "src" / "nerfrl"
 LAYER = {
     "__main__": -1,
     "cli": 0,
+    "page": 0.5,  # what the CLI shows of a plan and of runs: below it, above what they show
+    "board": 0.5,
     "experiment": 1,
     "stages": 2,
     "envs": 3,

@@ -23,7 +23,7 @@ from nerfrl import stages
 from nerfrl.errors import UserError, parse_res
 from nerfrl.flags import with_config_flags
 from nerfrl.stages import ConfigError, Stage
-from nerfrl.store import Artifact, Store, StoreError, dir_size, resolve_root
+from nerfrl.store import Artifact, Store, StoreError, dir_size, open_store
 
 app = typer.Typer(
     help="Reinforcement learning with NeRF-supervised state representations.",
@@ -37,12 +37,13 @@ err = Console(stderr=True, highlight=False, soft_wrap=True)
 
 @dataclass
 class State:
-    store: Path
+    store: Path | None = None
+    """--store as given (None: $NERFRL_STORE or ./artifacts, see nerfrl.store.open_store)."""
     debug: bool = False
     quiet: bool = False
 
 
-state = State(store=resolve_root())
+state = State()
 
 
 @app.callback()
@@ -54,15 +55,13 @@ def _global(
     debug: Annotated[bool, typer.Option("--debug", help="Show tracebacks.")] = False,
     quiet: Annotated[bool, typer.Option("--quiet", help="Print only results.")] = False,
 ) -> None:
-    state.store = resolve_root(store)
+    state.store = store
     state.debug = debug
     state.quiet = quiet
 
 
 def _store(writable: bool = False) -> Store:
-    s = Store(state.store)
-    s.check(writable=writable)
-    return s
+    return open_store(state.store, writable=writable)
 
 
 def _say(msg: str) -> None:
@@ -380,17 +379,29 @@ def run_experiment(
         bool, typer.Option("--dry-run", help="Show the plan and each node's config; run nothing.")
     ] = False,
     jobs: Annotated[int, typer.Option(help="Independent artifacts run in parallel.")] = 1,
+    pin: Annotated[
+        bool, typer.Option("--pin", help="Each job on a core of its own, one torch thread.")
+    ] = False,
+    out_dir: Annotated[
+        Path | None,
+        typer.Option("--out", help="Publish the study here [default: the file's [publish] out]."),
+    ] = None,
     executor: Annotated[str, typer.Option(help="local or ray.")] = "local",
     address: Annotated[str | None, typer.Option(help="Ray cluster address.")] = None,
 ) -> None:
-    """Run an experiment file: plan the stage graph, compute only what the store lacks."""
+    """Run an experiment file: plan the stage graph, compute only what the store lacks, then
+    publish its curve file, figures and tables where the file's [publish] table says."""
     from nerfrl import experiment
 
     if executor not in ("local", "ray"):
         raise ConfigError(f"unknown executor {executor!r}; valid: local, ray")
     if jobs < 1:
         raise ConfigError(f"--jobs {jobs} is invalid; valid: 1 or more")
+    if pin and executor != "local":
+        raise ConfigError("--pin is for --executor local (Ray places its own tasks)")
     plan = experiment.load_plan(file)
+    if pin:
+        experiment.cores_for(jobs)  # enough cores, before anything runs
     store = _store(writable=not dry_run)
     err.print(experiment.plan_table(plan, store))
     if dry_run:
@@ -399,12 +410,43 @@ def run_experiment(
             for line in stages.Resolved(n.cfg, n.sources).lines(only_set=True):
                 out.print("  " + line, markup=False)
         return
-    _execute(plan, store, jobs, executor, address)
+    before = plan.status(store)
+    _execute(plan, store, jobs, executor, address, pin)
     for table in experiment.result_tables(plan, store):
         out.print(table)
+    from nerfrl import page
+
+    _say(f"page: {page.write_page(plan, store, page.default_dir(plan, store), reused=before)}")
+    target = out_dir or (Path(plan.experiment.publish_out) if plan.experiment.publish_out else None)
+    if target is not None:
+        for note in experiment.publish(plan, store, target):
+            _say(note)
+        _say(f"published {plan.experiment.name} in {target}")
 
 
-def _execute(plan: Any, store: Store, jobs: int, executor: str, address: str | None) -> None:
+@app.command("publish")
+def publish_(
+    file: Annotated[Path, typer.Argument(help="Experiment file (experiments/*.toml).")],
+    out_dir: Annotated[
+        Path | None, typer.Option("--out", help="[default: the file's [publish] out].")
+    ] = None,
+) -> None:
+    """Publish what the store holds of an experiment, running nothing: its curve file, and the
+    figures and tables of it pooled with the committed curve files the file names."""
+    from nerfrl import experiment
+
+    plan = experiment.load_plan(file)
+    target = out_dir or (Path(plan.experiment.publish_out) if plan.experiment.publish_out else None)
+    if target is None:
+        raise ConfigError(f"{file} has no [publish] out; give --out DIR")
+    for note in experiment.publish(plan, _store(), target):
+        _say(note)
+    _say(f"published {plan.experiment.name} in {target}")
+
+
+def _execute(
+    plan: Any, store: Store, jobs: int, executor: str, address: str | None, pin: bool
+) -> None:
     """Run the plan with a bar of the whole plan and one line per running job: live on a
     terminal, and in a log every STATUS_SECONDS (so a log never goes a minute without a line)."""
     import time
@@ -461,6 +503,7 @@ def _execute(plan: Any, store: Store, jobs: int, executor: str, address: str | N
             address=address,
             on_done=on_done,
             on_status=on_status,
+            pin=pin,
         )
 
 
@@ -590,6 +633,62 @@ def gc(
         if not dry_run:
             shutil.rmtree(d, ignore_errors=True)
     out.print(f"{len(dead)} leftovers{' (dry run)' if dry_run else ''}")
+
+
+# ---- viewing results --------------------------------------------------------------------------
+@app.command()
+def board(
+    ids: Annotated[
+        list[str] | None,
+        typer.Argument(help="ppo artifact ids (default: every ppo run, finished or training)."),
+    ] = None,
+    port: Annotated[int, typer.Option(help="TensorBoard's port.")] = 6006,
+    print_only: Annotated[
+        bool, typer.Option("--print", help="Print the tensorboard command instead of running it.")
+    ] = False,
+) -> None:
+    """TensorBoard over ppo runs (SB3's rollout/ and train/ scalars, eval/ success with its 95%
+    interval and return), each named `<env> <method> seed <s> <id8>`; a run still training
+    shows live, from its work folder (restart the board once it is done)."""
+    import shlex
+    import subprocess
+
+    from nerfrl import board as tb
+
+    if not 1 <= port <= 65535:
+        raise ConfigError(f"--port {port} is invalid; valid: 1 to 65535")
+    argv = tb.command(tb.runs(_store(), ids or []), port)
+    if print_only:
+        print(shlex.join(argv))
+        return
+    _say(f"TensorBoard on http://localhost:{port} (Ctrl-C stops it)")
+    try:
+        code = subprocess.call([sys.executable, "-m", "tensorboard.main", *argv[1:]])
+    except KeyboardInterrupt:  # the way to stop it, not an error
+        code = 0
+    raise typer.Exit(code)
+
+
+@app.command()
+def report(
+    file: Annotated[Path, typer.Argument(help="Experiment file (experiments/*.toml).")],
+    out_dir: Annotated[
+        Path | None,
+        typer.Option(
+            "--out", help="Folder of the page (default: <store>/pages/<experiment name>/)."
+        ),
+    ] = None,
+) -> None:
+    """Write the experiment's page from the store: index.html and the images it shows, in one
+    folder with relative links only (it opens anywhere, offline); prints the page's path."""
+    from nerfrl import experiment, page
+
+    plan = experiment.load_plan(file)
+    store = _store(writable=out_dir is None)
+    path = page.write_page(plan, store, out_dir or page.default_dir(plan, store))
+    built = sum(plan.status(store).values())
+    _say(f"{built} of {len(plan.nodes)} artifacts of {plan.experiment.name} built")
+    print(path)
 
 
 # ---- entry point ------------------------------------------------------------------------------

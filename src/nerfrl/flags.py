@@ -21,7 +21,12 @@ CONTINUATION = re.compile(r"^\s+#\s*(.+)$")
 def field_docs(config: type) -> dict[str, str]:
     """Each field's doc: the trailing comment of `name: type = default  # doc` with the comment
     lines right below it (its continuation), or the string right below the field (an attribute
-    docstring), first sentence only."""
+    docstring), first sentence only; in the class or the dataclass it inherits the field from."""
+    bases = [c for c in reversed(config.__mro__) if dataclasses.is_dataclass(c)]
+    return {k: v for c in bases for k, v in _own_docs(c).items()}
+
+
+def _own_docs(config: type) -> dict[str, str]:
     source = inspect.getsource(config)
     docs: dict[str, str] = {}
     last = None  # the field whose comment a comment-only line continues

@@ -10,19 +10,22 @@ from typing import Any
 
 ENV_NAMES: tuple[str, ...] = ("mug", "push", "door", "door-parts")
 """== nerfrl.envs.ENVS keys (a test holds them equal)."""
+SHAPE_SPLITS: tuple[str, ...] = ("train", "test", "all")
+"""Which shapes an env draws (collect, ppo, eval `shapes`): "test" only those in the env's
+`in_test_region`, "train" only the others, "all" every one (as before the split existed)."""
 ENV_REVISIONS: dict[str, int] = {"mug": 1}
 """Bumped when an environment's samples change (dynamics, keypoints, rendering): it enters the
 id of every artifact whose config names that env (collect, ppo), hence of all built on them.
 mug 1: keypoint 1 is the handle opening's centre (was the top centre)."""
 LOADERS: tuple[str, ...] = ("auto", "memory", "stream")
 """How a dataset is read for training (models.data.load)."""
-CONDITIONS: tuple[str, ...] = ("input", "every", "film")
+CONDITIONS: tuple[str, ...] = ("input", "every")
 """Where a NeRF field's latent enters its MLP (models.decoders.mlp.MlpField)."""
 FIELDS: tuple[str, ...] = ("mlp", "triplane")
 """What a NeRF decoder's latent-conditioned field is (models.decoders.nerf.FIELD_CLASSES)."""
 MERGES: tuple[str, ...] = ("mean", "concat")
 """How an image encoder joins its per-view features (models.encoders.image.ImageEncoder)."""
-BALANCES: tuple[str, ...] = ("pixels", "objects", "edges", "colours")
+BALANCES: tuple[str, ...] = ("pixels", "objects")
 """How a NeRF decoder draws its loss-region rays (models.decoders.sampling.PixelSampler)."""
 
 
@@ -36,6 +39,7 @@ class Method:
     encoder: str | None = None
     decoder: str | None = None
     state: str | None = None
+    untrained: bool = False  # the encoder frozen before its first step (pretrain epochs 0)
 
 
 METHODS: dict[str, Method] = {
@@ -46,6 +50,9 @@ METHODS: dict[str, Method] = {
     "conv-g": Method("Conv. Autoencoder, g", (176, 176, 176), "image", "global-conv"),
     "curl": Method("CURL", (114, 61, 70), "image", "curl"),
     "multi-curl": Method("Multi-CURL", (96, 153, 45), "field", "multi-curl"),
+    "untrained": Method(
+        "NeRF-RL comp.+image, untrained", (189, 158, 57), "image", "comp-nerf", untrained=True
+    ),
     "keypoints": Method("Keypoints", (243, 167, 18), state="keypoints"),
     "pose": Method("Pose", (148, 103, 189), state="pose"),
     "random": Method("Random", (0, 0, 0), state="random"),
@@ -53,6 +60,9 @@ METHODS: dict[str, Method] = {
 """Experiment-file name -> method."""
 
 STATES: tuple[str, ...] = tuple(m.state for m in METHODS.values() if m.state)
+RENDERABLE: tuple[str, ...] = ("comp-nerf", "global-nerf")
+"""Decoders with a density field that `render` draws: == the DECODERS whose class has_field
+(a test holds them equal), here so that planning imports no torch."""
 
 
 def method_label(encoder: str, decoder: str) -> str:

@@ -10,7 +10,9 @@ import numpy as np
 
 from nerfrl.names import METHODS
 
-PAPER_COLOURS: dict[str, tuple[int, int, int]] = {m.label: m.colour for m in METHODS.values()}
+PAPER_COLOURS: dict[str, tuple[int, int, int]] = {
+    m.label: m.colour for m in METHODS.values() if not m.untrained
+}
 """Method label -> RGB of the paper's legends (nerfrl.names.METHODS)."""
 _SPARE = [
     (227, 119, 194),

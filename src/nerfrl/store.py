@@ -82,6 +82,17 @@ def resolve_root(path: str | Path | None = None) -> Path:
     return Path(path).expanduser().absolute()
 
 
+def open_store(path: str | Path | None = None, writable: bool = False) -> Store:
+    """The store ``resolve_root`` names, checked. The default ``./artifacts`` is created on
+    first use (as DVC creates its cache); a store named by ``--store`` or ``$NERFRL_STORE``
+    must exist, since a missing one is more likely a typo than a wish for a new store."""
+    store = Store(resolve_root(path))
+    if path is None and not os.environ.get(STORE_ENV) and not store.root.exists():
+        store.root.mkdir(parents=True)
+    store.check(writable=writable)
+    return store
+
+
 def _versions() -> dict[str, str]:
     """Package versions read from metadata, so recording them imports nothing heavy."""
     out = {"python": platform.python_version()}

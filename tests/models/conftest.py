@@ -1,4 +1,5 @@
-"""Model tests run on one thread; the synthetic dataset and `tiny` are in tests/conftest.py."""
+"""Model tests run on one thread; the synthetic dataset (spheres.py) and `tiny` are in
+tests/conftest.py."""
 
 import pytest
 import torch

@@ -1,4 +1,5 @@
-"""Dataset schema round trip, batching, streaming from Zarr, and the field encoder's box."""
+"""Dataset schema round trip (of the test spheres), batching, streaming from Zarr, and the field
+encoder's box."""
 
 import threading
 from dataclasses import replace
@@ -18,10 +19,10 @@ from nerfrl.models.data import (
     prefetch,
     read_spec,
     to_batch,
-    write_synthetic,
 )
 from nerfrl.models.train import train
 from tests.conftest import tiny
+from tests.models.spheres import write_synthetic
 
 
 def test_synthetic_dataset_follows_the_schema(data_dir: Path, dataset: Dataset) -> None:

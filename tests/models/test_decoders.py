@@ -5,20 +5,20 @@ import torch
 
 from nerfrl.models import build_model, nerf
 from nerfrl.models.data import Dataset, to_batch
-from nerfrl.models.decoders import DECODERS, ConvDecoder, NerfDecoder
+from nerfrl.models.decoders import DECODERS
+from nerfrl.models.decoders.config import NerfConfig
+from nerfrl.models.decoders.conv import ConvDecoder
 from nerfrl.models.decoders.mlp import MlpField
-from nerfrl.models.decoders.nerf import FIELD_CLASSES
+from nerfrl.models.decoders.nerf import FIELD_CLASSES, NerfDecoder
 from nerfrl.models.decoders.posed import PosedField, rotation_6d
-from nerfrl.models.decoders.sampling import colour_balanced, edge_density
 from nerfrl.models.decoders.triplane import TriplaneField
 from nerfrl.models.report import loss_region
-from nerfrl.stages.pretrain import Config
 from tests.conftest import CONVNET, tiny
 
 
-def nerf_config(**kw: object) -> Config:
-    """The pretrain Config (the paper's defaults) with the given fields changed."""
-    return Config(**kw)  # type: ignore[arg-type]
+def nerf_config(**kw: object) -> NerfConfig:
+    """A NeRF decoder's config (the paper's defaults) with the given fields changed."""
+    return NerfConfig(**kw)  # type: ignore[arg-type]
 
 
 class GivenLatent(torch.nn.Module):
@@ -214,70 +214,8 @@ def test_every_layer_conditioning_and_the_authors_field() -> None:
     s1, _ = every(x, torch.zeros(1, 1, 8))
     s2, _ = every(x, torch.ones(1, 1, 8))
     assert not torch.allclose(s1, s2)
-    with pytest.raises(ValueError, match="valid: input, every, film"):
+    with pytest.raises(ValueError, match="valid: input, every$"):
         MlpField(8, nerf_config(condition="concat"))
-
-
-def test_film_conditioning_scales_and_shifts_every_layer() -> None:
-    torch.manual_seed(0)
-    film = MlpField(8, nerf_config(width=16, depth=3, condition="film"))
-    assert film.lat.out_features == 2 * 3 * 16  # a shift and a scale per layer
-    every = MlpField(8, nerf_config(width=16, depth=3, condition="every"))
-    every.load_state_dict(
-        {k: v for k, v in film.state_dict().items() if k != "lat.weight"}, strict=False
-    )
-    x = torch.rand(1, 5, 3) * 2 - 1
-    zero = torch.zeros(1, 1, 8)
-    assert torch.allclose(film(x, zero)[0], every(x, zero)[0])  # z = 0: scale 1, shift 0
-    assert not torch.allclose(film(x, zero)[0], film(x, torch.ones(1, 1, 8))[0])
-
-
-def test_edge_density_lies_on_the_edges_of_the_target() -> None:
-    images = torch.zeros(1, 16, 16, 3)
-    masks = torch.zeros(1, 1, 16, 16)
-    masks[0, 0, 2:14, 2:14] = 1
-    images[0, 2:14, 2:14] = torch.tensor([0.9, 0.8, 0.1])
-    images[0, 7:9, 7:9] = torch.tensor([0.1, 0.2, 0.9])  # a handle in another colour
-    density = edge_density(images, masks, torch.ones(1, 256))[0].reshape(16, 16)
-    assert float(density.sum()) == pytest.approx(1.0)
-    assert density[1, 5] > 0 and density[2, 5] > 0 and density[0, 5] == 0  # silhouette band
-    assert density[6, 7] > 0 and density[7, 7] > 0  # the handle's border
-    assert density[4, 4] == 0 and density[11, 4] == 0  # not the plain panel
-
-
-def test_colour_balance_gives_every_colour_of_an_object_an_equal_share() -> None:
-    images = torch.zeros(1, 8, 8, 3)
-    images[..., 0] = 1.0
-    images[0, 0, :2] = torch.tensor([0.0, 0.0, 1.0])  # 2 of 64 pixels in blue
-    masks = torch.ones(1, 1, 8, 8)
-    density = colour_balanced(images, masks, torch.ones(1, 64))[0, 0]
-    assert float(density.sum()) == pytest.approx(1.0)
-    assert float(density[:2].sum()) == pytest.approx(0.5)  # blue: half, not 2 / 64
-
-
-@pytest.mark.parametrize("balance", ["edges", "colours"])
-def test_detail_balances_draw_more_rays_on_a_small_part(balance: str) -> None:
-    ws = [[-1.0, -1.0, -1.0], [1.0, 1.0, 1.0]]
-    images = torch.zeros(1, 32, 32, 3)
-    masks = torch.zeros(1, 1, 32, 32)
-    masks[0, 0, 4:28, 4:28] = 1
-    images[0, 4:28, 4:28] = torch.tensor([0.9, 0.8, 0.1])
-    images[0, 14:17, 14:17] = torch.tensor([0.1, 0.2, 0.9])
-    part = torch.zeros(32, 32, dtype=torch.bool)
-    part[13:18, 13:18] = True
-    cam = nerf.look_at(torch.tensor([0.0, -4.0, 0.0]), torch.zeros(3), 40.0, (32, 32))[None]
-    shares = {}
-    for name in ("objects", balance):
-        torch.manual_seed(0)
-        dec = NerfDecoder(
-            8,
-            (32, 32),
-            ws,
-            nerf_config(rays=4000, samples=4, width=8, depth=1, dilate=1, balance=name),
-        )
-        idx = dec.sample_pixels(masks, cam, images)[0]
-        shares[name] = float(part.flatten()[idx].float().mean())
-    assert shares[balance] > 1.5 * shares["objects"]
 
 
 def test_every_field_name_has_its_class() -> None:

@@ -3,11 +3,11 @@
 import pytest
 import torch
 
-from nerfrl.models import build_model, nerf
+from nerfrl.models import build_model
 from nerfrl.models.data import Dataset, to_batch
-from nerfrl.models.encoders import FieldEncoder, ImageEncoder
 from nerfrl.models.encoders.convnet import ConvNet
-from nerfrl.models.encoders.image import normalise_cameras, pixel_rays, spatial_softargmax
+from nerfrl.models.encoders.field import FieldEncoder
+from nerfrl.models.encoders.image import ImageEncoder, normalise_cameras
 from nerfrl.models.encoders.resnet import Conv, ResNet18, fuse_batchnorm
 from tests.conftest import tiny
 
@@ -89,40 +89,6 @@ def test_image_encoder_latent_depends_only_on_its_own_scene(
     assert torch.allclose(z2[:1], z1, atol=1e-5)
 
 
-def test_pixel_rays_are_plucker_coordinates_of_each_pixels_ray() -> None:
-    eye, target = torch.tensor([0.0, -2.0, 1.0]), torch.tensor([0.0, 0.0, 0.5])
-    cam = nerf.look_at(eye, target, 20.0, (8, 8))
-    rays = pixel_rays(cam[None, None], (8, 8))
-    assert rays.shape == (1, 1, 6, 8, 8)
-    d, moment = rays[0, 0, :3], rays[0, 0, 3:]
-    assert torch.allclose(d.norm(dim=0), torch.ones(8, 8), atol=1e-5)
-    # the moment is the same from any point of the ray: (eye + t d) x d = eye x d
-    assert torch.allclose(
-        moment, torch.linalg.cross(eye[:, None, None] + 0.7 * d, d, dim=0), atol=1e-5
-    )
-    # the ray through the image centre (a pixel corner at 8 x 8) points at the target
-    centre = d[:, 3:5, 3:5].sum((1, 2)) / 4
-    toward = (target - eye) / (target - eye).norm()
-    assert float(centre @ toward / centre.norm()) > 0.999
-
-
-@pytest.mark.parametrize("rays", [False, True])
-def test_ray_inputs_tell_the_cnn_where_its_pixels_look(dataset: Dataset, rays: bool) -> None:
-    torch.manual_seed(0)
-    enc = ImageEncoder(
-        2, (16, 16), 8, enc_res=0, cnn="convnet", pool="flatten", norm="group", ray_inputs=rays
-    )
-    assert enc.cnn.net[0].in_channels == (9 if rays else 3)
-    with torch.no_grad():
-        enc.g[0].weight[:, -12:] = 0  # close the camera's path after the CNN
-    b = to_batch(dataset, [0, 1])
-    moved = b.cameras.clone()
-    moved[..., 3] += 0.3
-    z, z_moved = enc(b.images, b.masks, b.cameras), enc(b.images, b.masks, moved)
-    assert z.shape == (2, 2, 8) and torch.isfinite(z).all()
-    assert torch.allclose(z, z_moved) != rays  # only the rays carry the camera into the CNN
-
-
 def test_field_encoder_sees_grid_points_in_every_view(dataset: Dataset) -> None:
     enc = FieldEncoder(2, (16, 16), [list(x) for x in dataset.spec.workspace], 8, grid=4)
     b = to_batch(dataset, [0])
@@ -169,35 +135,6 @@ def test_flattened_maps_keep_where_objects_are() -> None:
         ImageEncoder(2, (64, 64), cnn="vgg")
     with pytest.raises(ValueError, match="valid: mean, flatten"):
         ImageEncoder(2, (64, 64), pool="max")
-
-
-def test_spatial_softargmax_finds_each_channels_peak() -> None:
-    logits = torch.zeros(1, 2, 4, 6)
-    logits[0, 0, 1, 3] = 60.0  # row 1 of 4, column 3 of 6
-    xy = spatial_softargmax(logits)
-    assert torch.allclose(xy[0], torch.tensor([0.2, 0.0, -1 / 3, 0.0]), atol=1e-5)
-
-
-@pytest.mark.parametrize("cnn", ["convnet", "resnet18"])
-def test_keypoints_read_the_stride_4_map_beside_the_features(cnn: str) -> None:
-    torch.manual_seed(0)
-    enc = ImageEncoder(
-        1, (64, 64), 8, enc_res=0, cnn=cnn, pool="flatten", norm="group", keypoints=3
-    )
-    c, h, w = enc.cnn.map_size(64, 64)
-    assert enc.g[0].in_features == c * h * w + 2 * 3 + 12
-    images, cams = torch.full((1, 1, 64, 64, 3), 0.9), torch.eye(3, 4)[None, None] + 0.01
-    points = []
-    for col in (20, 22):  # a blob moved by half a stride-4 cell
-        masks = torch.zeros(1, 1, 1, 64, 64)
-        masks[..., 30:34, col : col + 4] = 1
-        x = (images[:, 0] * masks[:, 0, 0, ..., None]).permute(0, 3, 1, 2) - 0.5
-        early = enc.cnn.stages(x.contiguous())[0]
-        assert early.shape[-2:] == (16, 16)
-        points.append(spatial_softargmax(enc.kp(early)))
-    assert not torch.allclose(points[0], points[1], atol=1e-5)
-    enc(images, masks, cams).sum().backward()
-    assert enc.kp.weight.grad is not None and enc.kp.weight.grad.abs().sum() > 0
 
 
 def test_concat_merge_tells_apart_what_the_mean_of_mirrored_views_cancels() -> None:

@@ -14,7 +14,7 @@ from PIL import Image
 from torch import Tensor
 
 from nerfrl.models import nerf
-from nerfrl.models.decoders import Decoder
+from nerfrl.models.decoders.base import Decoder
 from nerfrl.models.mesh import (
     COMPOSED,
     Extraction,

@@ -1,5 +1,7 @@
 """Every Table 1 row learns on the tiny dataset; bad combinations fail with one clear line."""
 
+from pathlib import Path
+
 import numpy as np
 import pytest
 import torch
@@ -75,7 +77,7 @@ def test_split_keeps_episodes_on_one_side() -> None:
 
 
 def test_weight_average_follows_the_weights_with_a_ramped_decay() -> None:
-    from nerfrl.models.train import WeightAverage
+    from nerfrl.models.schedule import WeightAverage
 
     net = torch.nn.Linear(2, 1)
     assert WeightAverage(net, 0.0).model is net  # no average: the model itself
@@ -96,7 +98,7 @@ def test_weight_average_follows_the_weights_with_a_ramped_decay() -> None:
 
 
 def test_learning_rate_warms_up_then_decays_to_its_final_fraction() -> None:
-    from nerfrl.models.train import lr_at
+    from nerfrl.models.schedule import lr_at
 
     cfg = tiny(lr=1e-3, warmup=10, lr_final=0.1)
     assert lr_at(cfg, 0, 0.0) == pytest.approx(1e-4)  # step 1 of 10 warm-up steps
@@ -104,3 +106,22 @@ def test_learning_rate_warms_up_then_decays_to_its_final_fraction() -> None:
     assert lr_at(cfg, 500, 0.5) == pytest.approx(1e-3 * 0.1**0.5)
     assert lr_at(cfg, 1000, 1.0) == pytest.approx(1e-4) == lr_at(cfg, 2000, 1.7)
     assert lr_at(tiny(lr=1e-3), 500, 0.5) == pytest.approx(1e-3)  # lr_final 1: constant
+
+
+def test_pretrain_writes_its_curves_and_reconstructions_for_tensorboard(chain: dict) -> None:
+    """Loss terms, learning rate and every report's numbers as scalars, each kept epoch's
+    reconstruction grid as an image, in the artifact's event folder."""
+    from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
+
+    from nerfrl.models.board import EVENTS
+    from nerfrl.store import Store
+
+    folder = Store(Path(chain["store"])).get(chain["pretrain"]).path / EVENTS
+    acc = EventAccumulator(str(folder), size_guidance={"images": 0, "scalars": 0})
+    acc.Reload()
+    tags = acc.Tags()
+    assert {"train/loss", "train/lr", "train/steps_per_s"} <= set(tags["scalars"])
+    assert {"report/psnr_region", "report/psnr_region_gain"} <= set(tags["scalars"])
+    assert tags["images"] == ["reconstructions/epoch_0001"]
+    reports = [e.value for e in acc.Scalars("report/psnr_region")]
+    assert len(reports) == 2 and all(np.isfinite(reports))  # the untrained and epoch 1 reports

@@ -2,8 +2,10 @@ from functools import partial
 from pathlib import Path
 
 import numpy as np
+import pytest
 
 from nerfrl.rl.ppo import (
+    TENSORBOARD,
     Checkpoint,
     TrainSettings,
     best_checkpoint,
@@ -48,6 +50,33 @@ def test_tiny_ppo_on_latents_writes_curve_and_checkpoints(
     assert res.steps_per_s > 0
 
 
+def scalars(run_dir: Path) -> dict[str, list[tuple[int, float]]]:
+    """Every scalar of a run's TensorBoard event files: tag -> [(step, value)]."""
+    from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
+
+    events = EventAccumulator(str(run_dir / TENSORBOARD))
+    events.Reload()
+    return {
+        tag: [(e.step, e.value) for e in events.Scalars(tag)] for tag in events.Tags()["scalars"]
+    }
+
+
+def test_training_writes_sb3_and_eval_scalars_for_tensorboard(tmp_path: Path) -> None:
+    fn = partial(make_tiny, ("keypoints",))
+    res = train(fn, StateFeatures("keypoints", 6), TINY, tmp_path, n_envs=1, progress=False)
+    found = scalars(tmp_path)
+    assert "rollout/ep_rew_mean" in found and "train/value_loss" in found
+    assert [step for step, _ in found["eval/success"]] == [p.step for p in res.curve]
+    assert [v for _, v in found["eval/success"]] == pytest.approx(
+        [p.success_rate for p in res.curve]
+    )
+    assert [v for _, v in found["eval/return"]] == pytest.approx([p.mean_return for p in res.curve])
+    for (_, low), (_, mid), (_, high) in zip(
+        found["eval/success_low"], found["eval/success"], found["eval/success_high"], strict=True
+    ):
+        assert 0.0 <= low <= mid <= high <= 1.0 and high - low > 0.1  # 2 episodes: a wide interval
+
+
 def test_training_is_deterministic_given_seed(tmp_path: Path) -> None:
     fn = partial(make_tiny, ("keypoints",))
     a = train(fn, StateFeatures("keypoints", 6), TINY, tmp_path / "a", n_envs=1, progress=False)
@@ -55,11 +84,14 @@ def test_training_is_deterministic_given_seed(tmp_path: Path) -> None:
     assert a.curve == b.curve
 
 
-def test_random_curve_and_best_checkpoint() -> None:
+def test_random_curve_and_best_checkpoint(tmp_path: Path) -> None:
     fn = partial(make_tiny, ("state",))
-    res = random_curve(fn, StateFeatures("state", 4), TINY, n_envs=2)
+    res = random_curve(fn, StateFeatures("state", 4), TINY, tmp_path, n_envs=2)
     assert [p.step for p in res.curve] == [0, 64, 128] and res.checkpoints == []
     assert all(np.isfinite(p.mean_return) for p in res.curve)
+    found = scalars(tmp_path)  # the random reference shows in TensorBoard beside trained runs
+    assert {"eval/success", "eval/success_low", "eval/success_high", "eval/return"} == set(found)
+    assert [v for _, v in found["eval/return"]] == pytest.approx([p.mean_return for p in res.curve])
     ck = [
         Checkpoint(50, "a", 0.2),
         Checkpoint(100, "b", 0.6),

@@ -12,9 +12,11 @@ import numpy as np
 import pytest
 import zarr
 
+from nerfrl import stages
 from nerfrl.envs import offline
-from nerfrl.stages import collect
+from nerfrl.stages import collect, split_params
 from nerfrl.stages.collect import Config
+from nerfrl.store import artifact_id
 
 
 def _arrays(path: Path) -> dict[str, np.ndarray]:
@@ -81,6 +83,7 @@ def test_schema(tmp_path: Path, env: str) -> None:
     assert attrs["camera_names"] == ["view0", "view1"] and "row 0 is the top" in attrs["convention"]
     assert attrs["n"] == 5 and attrs["seed"] == 0 and attrs["perturbed_views"] is True
     assert attrs["single_shape"] is False and np.array(attrs["workspace"]).shape == (2, 3)
+    assert "shapes" not in attrs  # an `all` dataset's attrs are those of before the split
     masks = g["masks"][:]
     assert np.all(masks.any(axis=(1, 3, 4)).mean(0) >= 0.8)  # objects seen in some view
     assert not np.allclose(g["cameras"][:], g["perturbed_cameras"][:])
@@ -116,6 +119,58 @@ def test_validation_and_presets() -> None:
         assert sorted(preset) == sorted(collect.ENV_NAMES)
         for env, overrides in preset.items():
             Config(env=env, **overrides)
+
+
+def test_shapes_all_keeps_the_ids_of_before_the_split() -> None:
+    """The literals are the ids of these datasets before `shapes` existed; a split is a new id."""
+    stage = stages.load("collect")
+
+    def id_of(preset: str, env: str, **flags: object) -> str:
+        cfg = stage.resolve(preset, env, [("flag", {"env": env, **flags})]).cfg
+        return artifact_id("collect", stage.version, split_params(cfg)[0], {})
+
+    assert id_of("tiny", "door") == (
+        "819fcdc1cde414e5bb61648dc3c9d264dcc904dabf01ef1141815d090874f1ab"
+    )
+    assert id_of("cpu", "mug", shapes="all") == (
+        "476e9b53a1d990551dbbf5cf73c492e6146a517ce605ddb07fa46ddbc04ca843"
+    )
+    splits = {id_of("tiny", "door", shapes=s) for s in ("train", "test")}
+    assert len(splits) == 2 and id_of("tiny", "door") not in splits
+
+
+@pytest.mark.parametrize(
+    ("env", "first"),
+    [
+        ("door", [0.022669034, 0.14447433, 0.019333838, 0.084314145, 0.049733818]),
+        ("push", [0.062281001, 0.059378084, 0.043109674, 1.0]),
+    ],
+)
+def test_shapes_all_collects_the_shapes_of_before_the_split(env: str, first: list) -> None:
+    """A shard's first shape, as the code before the split existed collected it (seed 3)."""
+    cfg = Config(env=env, n=6, views=1, res=16, seed=3, shapes="all", workers=1)
+    shard = collect._shard((dataclasses.asdict(cfg), 0, 6))
+    np.testing.assert_allclose(shard["shape_params"][0], first, rtol=1e-7)
+
+
+def test_collect_test_shapes_records_the_split(tmp_path: Path) -> None:
+    from nerfrl.envs import ENVS
+    from nerfrl.store import Store
+    from tests.conftest import cli, run_cli
+
+    args = ("collect", "mug", "--n", "8", "--res", "16", "--workers", "1")
+    data = cli(tmp_path, *args, "--shapes", "test")
+    a = Store(tmp_path).find("collect", data)
+    assert a.manifest["params"]["shapes"] == "test"
+    g = zarr.open_group(str(a.path / "data.zarr"), mode="r")
+    assert g.attrs["shapes"] == "test"
+    shapes = g["shape_params"][:].astype(np.float64)
+    assert len(np.unique(shapes, axis=0)) == 8  # mug: a new shape every sample
+    assert all(ENVS["mug"].in_test_region(s) for s in shapes)
+    code, _, err = run_cli(tmp_path, *args, "--shapes", "val")
+    assert code == 2 and "shapes = 'val' is invalid; valid: train, test, all" in err
+    code, _, err = run_cli(tmp_path, *args, "--shapes", "train", "--single-shape")
+    assert code == 2 and "single_shape has one shape" in err
 
 
 def test_import_is_light() -> None:

@@ -195,9 +195,7 @@ def test_one_encoder_frozen_at_several_epochs_gives_a_curve_per_epoch(tmp_path: 
     assert {r.method for r in compare.load_runs(one)} == {"NeRF-RL comp.+image"}
 
 
-def test_runs_csv_pools_runs_of_several_compares_into_the_same_tables(tmp_path: Path) -> None:
-    from experiments.pool_runs import pool
-
+def test_curve_files_pool_runs_of_several_compares_into_the_same_tables(tmp_path: Path) -> None:
     inputs, whole, a, b = _fake_runs(tmp_path), tmp_path / "whole", tmp_path / "a", tmp_path / "b"
     for d in (whole, a, b):
         d.mkdir()
@@ -205,17 +203,12 @@ def test_runs_csv_pools_runs_of_several_compares_into_the_same_tables(tmp_path: 
     compare.run(cfg, inputs, whole)
     compare.run(cfg, {k: v for k, v in inputs.items() if k in ("runs.0", "runs.3")}, a)
     compare.run(cfg, {k: v for k, v in inputs.items() if k not in ("runs.0", "runs.3")}, b)
-    runs = pool([a / "runs.csv", b / "runs.csv", a / "runs.csv"])  # a twice: one copy kept
+    runs, notes = compare.pool([a / "runs.csv", b / "runs.csv", a / "runs.csv"])  # a twice
     assert sorted((r.method, r.seed) for r in runs) == sorted(
         (m, s) for m, seeds in CURVES.items() for s in range(len(seeds))
     )
-    only = pool([a / "runs.csv", b / "runs.csv"], only=r"\+image")  # a subset's figure
-    image_runs = [("NeRF-RL comp.+image", s) for s in range(3)]
-    assert sorted((r.method, r.seed) for r in only) == image_runs
-    # the methods of one call (its runs.csv holds keypoint seed 0), their seeds from every file
-    of_call = {r.method for r in compare.read_runs(a / "runs.csv") if r.method == "Keypoints"}
-    rows = pool([a / "runs.csv", b / "runs.csv"], methods=of_call)
-    assert sorted((r.method, r.seed) for r in rows) == [("Keypoints", 0), ("Keypoints", 1)]
+    assert len(notes) == 2 and all(n.startswith(str(a / "runs.csv")) for n in notes)
+    assert {r.lineage[0] for r in runs} == {Path(p).name for p in inputs.values()}  # ppo ids
     pooled = tmp_path / "pooled"
     pooled.mkdir()
     compare.summarise(cfg, runs, pooled)
@@ -227,8 +220,23 @@ def test_runs_csv_pools_runs_of_several_compares_into_the_same_tables(tmp_path: 
     assert row["iqm_400"] == "nan"  # past every run's end
     assert "IQM at 150 |" in (whole / "summary.md").read_text()
     (tmp_path / "bad.csv").write_text("env,step\ndoor,0\n")
-    with pytest.raises(ValueError, match="not a runs.csv"):
+    with pytest.raises(ValueError, match="not a curve file"):
         compare.read_runs(tmp_path / "bad.csv")
+
+
+def test_a_curve_file_without_lineage_reads_as_runs_with_empty_ids(tmp_path: Path) -> None:
+    """Curve files written before the lineage columns (compare v5) still pool."""
+    old = tmp_path / "old.csv"
+    old.write_text(
+        "env,method,seed,step,success\ndoor,Keypoints,0,0,0.0\ndoor,Keypoints,0,50,0.5\n"
+    )
+    (run,) = compare.read_runs(old)
+    assert run.lineage == ("", "", "", "") and list(run.success) == [0.0, 0.5]
+    compare.write_runs(tmp_path / "new.csv", [run])
+    assert (tmp_path / "new.csv").read_text().splitlines()[0] == ",".join(
+        compare.RUN_FIELDS + compare.LINEAGE
+    )
+    assert compare.read_runs(tmp_path / "new.csv")[0].lineage == run.lineage
 
 
 def test_a_convnet_of_another_width_is_its_own_method() -> None:
@@ -260,41 +268,3 @@ def test_a_convnet_of_another_width_is_its_own_method() -> None:
         field_info, EncoderInfo(encoder="field", spec={}, decoder="comp-nerf", config=field_config)
     )
     assert field == "NeRF-RL comp.+field (standardised)"  # a field encoder has no convnet width
-
-
-def test_results_table_joins_each_method_with_its_representation_row(tmp_path: Path) -> None:
-    from experiments.results_table import table
-
-    cfg = compare.Config(resamples=300, at_steps=(100, 400))
-    compare.run(cfg, _fake_runs(tmp_path), tmp_path)
-    head = "| encoder | steps | min | epoch | psnr | gain | full | probes | per target |\n|---|\n"
-    (tmp_path / "representation.md").write_text(
-        head + "| NeRF-RL comp.+image | 3000 | 15.1 | 5 | 22.3 (18.1) | +4.2 | 25.2 (21.1) "
-        "| 0.70 / 0.54 / 0.73 | pusher_x 1.00 |\n"
-    )
-    summary = {r["method"]: r for r in csv.DictReader((tmp_path / "summary.csv").open())}
-    lines = table(tmp_path, [100, 400]).splitlines()
-    assert len(lines) == 2 + len(CURVES)
-    for line, (method, runs) in zip(lines[2:], CURVES.items(), strict=True):
-        row = summary[method]
-        iqm = (
-            f"{float(row['iqm_100']):.2f} [{float(row['iqm_100_low']):.2f}, "
-            f"{float(row['iqm_100_high']):.2f}]"
-        )
-        report = "| +4.2 dB | 0.70 |" if method.startswith("NeRF") else "| - | - |"
-        assert line == f"| {method} | {len(runs)} {report} {iqm} | - | {float(row['auc']):.2f} |"
-
-
-def test_results_table_names_the_env_where_the_study_holds_two(tmp_path: Path) -> None:
-    """push's table holds random actions on push and on push-single: two rows, told apart."""
-    from experiments.results_table import table
-
-    inputs = _fake_runs_one_single_shape(tmp_path)
-    compare.run(compare.Config(resamples=300, at_steps=(100,)), inputs, tmp_path)
-    rows = table(tmp_path, [100]).splitlines()[2:]
-    names = [row.split(" | ")[0].removeprefix("| ") for row in rows]
-    assert sorted(names) == [
-        "Keypoints (push)",
-        "Keypoints (push-single)",
-        "NeRF-RL comp.+image (push)",
-    ]

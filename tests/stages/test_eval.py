@@ -6,12 +6,16 @@ import numpy as np
 import pytest
 from PIL import Image
 
+from nerfrl import stages
+from nerfrl.errors import ConfigError
 from nerfrl.rl.evaluate import TEST_SEED_BASE
+from nerfrl.rl.policy import PolicyInfo
 from nerfrl.rl.ppo import select_checkpoint
 from nerfrl.stages import eval as ev
-from nerfrl.stages import ppo
+from nerfrl.stages import ppo, split_params
+from nerfrl.store import artifact_id
 from tests.rl.conftest import TinyEnv
-from tests.stages.test_ppo import TINY, tiny_encoder_run
+from tests.stages.test_ppo import TINY, spy_envs, tiny_encoder_run
 
 
 def test_eval_with_high_mask_perturbation_and_video(monkeypatch, tmp_path: Path) -> None:
@@ -41,6 +45,54 @@ def test_eval_with_high_mask_perturbation_and_video(monkeypatch, tmp_path: Path)
     assert seen["masks"][0].sum() < first["masks"].sum()
 
 
+def test_eval_shapes_replace_the_policys(monkeypatch, tmp_path: Path) -> None:
+    """A policy trained on test shapes, tested on train shapes with shapes=train and on every
+    shape, as before the split, with the default all."""
+    from nerfrl.envs import make
+    from nerfrl.envs.door import DoorEnv
+
+    kp = tmp_path / "kp"
+    kp.mkdir()
+    ppo.run(ppo.Config(env="door", state="keypoints", n_envs=1, shapes="test", **TINY), {}, kp)
+    made, drawn = spy_envs(monkeypatch)
+    out = tmp_path / "train"
+    out.mkdir()
+    m = ev.run(
+        ev.Config(episodes=4, checkpoint="last", n_envs=1, shapes="train"), {"policy": kp}, out
+    )
+    assert m["shapes"] == json.loads((out / "eval.json").read_text())["shapes"] == "train"
+    assert made and all(kw["shapes"] == "train" for kw in made)
+    assert len(drawn) >= 4 and not any(DoorEnv.in_test_region(s) for s in drawn)
+    made.clear()
+    drawn.clear()
+    out = tmp_path / "all"
+    out.mkdir()
+    assert ev.run(ev.Config(episodes=1, n_envs=1), {"policy": kp}, out)["shapes"] == "all"
+    assert made and all(kw["shapes"] == "all" for kw in made)
+    first = make("door", res=16, views=1)
+    first.reset(seed=TEST_SEED_BASE)  # a shape outside the region: not the policy's split
+    assert not DoorEnv.in_test_region(first.shape_params)
+    np.testing.assert_array_equal(drawn[0], first.shape_params)
+    first.close()
+
+
+def test_eval_shapes_keep_ids_and_need_the_multi_shape_env(tmp_path: Path) -> None:
+    stage = stages.load("eval")
+    cfg = stage.resolve("cpu", None, []).cfg
+    # the id of this config before `shapes` existed
+    assert artifact_id("eval", stage.version, split_params(cfg)[0], {}) == (
+        "aee0851ee43b7ce8bdf417690255a13fb7c0b95e612887bb29dee401a65809f7"
+    )
+    assert split_params(ev.Config(shapes="test"))[0]["shapes"] == "test"
+    with pytest.raises(ConfigError, match="shapes = 'unseen' is invalid; valid: train, test, all"):
+        ev.Config(shapes="unseen")
+    kwargs = {"views": 4, "res": 64, "single_shape": True}
+    PolicyInfo({"env": "door", "state": "random"}, "Random", None, 3, kwargs).write(tmp_path)
+    ev.check(ev.Config(), {"policy": tmp_path})
+    with pytest.raises(ConfigError, match="policy's env is the single-shape one"):
+        ev.check(ev.Config(shapes="test"), {"policy": tmp_path})
+
+
 def test_checkpoint_selection(tmp_path: Path) -> None:
     (tmp_path / "checkpoints.json").write_text(
         json.dumps(
@@ -68,79 +120,3 @@ def test_state_policy_cannot_take_mask_perturbation(tmp_path: Path) -> None:
         ev.check(ev.Config(mask_perturb="low"), {"policy": kp})
     m = ev.run(ev.Config(episodes=2, checkpoint="last", n_envs=1), {"policy": kp}, out)
     assert m["method"] == "Keypoints" and m["checkpoint_step"] == 128 and m["episodes"] == 2
-
-
-def test_mask_table_reads_each_encoder_run_of_one_env_and_budget(tmp_path: Path) -> None:
-    """The study's table scans the store: encoder runs of the env and step budget only, each
-    with its newest best-checkpoint eval of 30 episodes per level; --queue skips state policies."""
-    from experiments.mask_table import encoder_runs, evals_of, queue
-
-    from nerfrl.store import Store
-
-    def put(stage: str, id: str, created: str, **manifest: object) -> None:
-        d = tmp_path / stage / id
-        d.mkdir(parents=True)
-        (d / "manifest.json").write_text(json.dumps({"created": created, **manifest}))
-
-    put("ppo", "a" * 64, "1", env="door", params={"steps": 100}, inputs={"encoder": "e"})
-    put("ppo", "b" * 64, "2", env="door", params={"steps": 100}, inputs={})  # keypoints
-    put("ppo", "c" * 64, "3", env="mug", params={"steps": 100}, inputs={"encoder": "e"})
-    put("ppo", "d" * 64, "4", env="door", params={"steps": 50}, inputs={"encoder": "e"})
-    for i, (level, created, rate, n) in enumerate(
-        [
-            ("low", "5", 0.1, 30),
-            ("low", "7", 0.4, 30),
-            ("none", "6", 0.9, 30),
-            ("none", "8", 0.5, 100),
-        ]
-    ):
-        put(
-            "eval",
-            f"{i}" * 64,
-            created,
-            inputs={"policy": "a" * 64},
-            params={"checkpoint": "best", "mask_perturb": level, "episodes": n},
-        )
-        (tmp_path / "eval" / (f"{i}" * 64) / "eval.json").write_text(
-            json.dumps({"success_rate": rate})
-        )
-    store = Store(tmp_path)
-    assert [a.id for a in encoder_runs(store, "door", 100)] == ["a" * 64]
-    evals = evals_of(store, "a" * 64)
-    assert {k: v["success_rate"] for k, v in evals.items()} == {"low": 0.4, "none": 0.9}
-    assert evals_of(store, "a" * 64, episodes=100)["none"]["success_rate"] == 0.5  # a recheck
-    lines = queue(store, ["a" * 64, "b" * 64])
-    assert lines == [
-        f"--policy {'a' * 64} --checkpoint best --mask-perturb {lv}"
-        for lv in ("none", "low", "high")
-    ]
-
-
-def test_mask_table_keeps_the_earlier_seeds_it_does_not_measure() -> None:
-    """The study runs over machines whose stores are gone: an earlier seed stays unless this
-    store measures it again, which replaces it; a row whose seeds are all earlier is kept as
-    written, a merged row's means are over its seeds."""
-    from experiments.mask_table import merge, parse, render
-
-    earlier = "\n".join(
-        [
-            "| method | seeds | none perturbation | low perturbation | high perturbation |",
-            "| --- | --- | --- | --- | --- |",
-            "| A | 0 1 | 0.02 (0.00, 0.03) | 0.50 (0.40, 0.60) | – |",
-            "| B | 0 1 | 1.00 (1.00, 1.00) | 0.05 (0.00, 0.10) | 0.20 (–, 0.20) |",
-        ]
-    )
-    rows = parse(earlier)
-    assert rows["A"] == {0: {"none": 0.0, "low": 0.4}, 1: {"none": 0.03, "low": 0.6}}
-    assert rows["B"][0] == {"none": 1.0, "low": 0.0}
-    new = {
-        "B": {1: {"none": 0.5, "low": 0.5, "high": 0.5}, 2: {"none": 0.9}},
-        "C": {2: {"none": 0.1, "low": 0.2, "high": 0.3}},
-    }
-    lines = render(merge(new, rows), earlier)
-    assert lines[2] == earlier.splitlines()[2]  # A untouched: its 0.02 is not recomputed
-    assert lines[3] == (
-        "| B | 0 1 2 | 0.80 (1.00, 0.50, 0.90) | 0.25 (0.00, 0.50, –) | 0.50 (–, 0.50, –) |"
-    )
-    assert lines[4] == "| C | 2 | 0.10 (0.10) | 0.20 (0.20) | 0.30 (0.30) |"
-    assert parse("\n".join(lines))["B"][2] == {"none": 0.9}  # what it writes, it reads back

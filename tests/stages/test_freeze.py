@@ -7,10 +7,11 @@ import numpy as np
 import pytest
 import torch
 
-from nerfrl.models.data import load, write_synthetic
+from nerfrl.models.data import load, split
 from nerfrl.models.frozen import FrozenEncoder
 from nerfrl.stages import freeze, pretrain, render
-from tests.conftest import tiny
+from tests.conftest import CONVNET, tiny
+from tests.models.spheres import write_synthetic
 
 
 @pytest.fixture(scope="module")
@@ -69,6 +70,29 @@ def test_freeze_probes_each_object_on_held_out_episodes_and_another_seed(
         for probe in ("linear", "knn", "mlp"):
             assert f"{where}_{probe}_red_x" in probes and f"{where}_{probe}_blue_z" in probes
             assert metrics[f"{where}_{probe}_r2_mean"] == probes[f"{where}_{probe}_r2_mean"]
+
+
+def test_freeze_probes_hold_out_the_episodes_the_pretrain_held_out(tmp_path: Path) -> None:
+    """A pretrain of another seed and held-out share than 0 and 0.1: the freeze's held-out
+    probes are scored on the pretrain's validation episodes (never on ones the encoder trained
+    on) and fit on its training episodes."""
+    torch.set_num_threads(1)
+    write_synthetic(tmp_path / "collect" / "data.zarr", n=20, views=2, res=16, seed=3)
+    pre = tmp_path / "pretrain"
+    pre.mkdir()
+    cfg = tiny(encoder="image", epochs=1, seed=1, val_fraction=0.2, val_samples=2, **CONVNET)
+    trained = pretrain.run(cfg, {"data": tmp_path / "collect"}, pre)
+    ds = load(tmp_path / "collect")
+    sides = split(ds.episode, 0.2, 1)
+    assert not np.array_equal(sides[1], split(ds.episode, 0.1, 0)[1])  # the bug would show
+    out = tmp_path / "freeze"
+    out.mkdir()
+    metrics = freeze.run(freeze.Config(probe_fit=6), lineage(pre), out)
+    assert metrics["heldout_episodes"] == trained["val_episodes"] == 2
+    frozen = FrozenEncoder.load(out)
+    z = frozen.encode(ds.images, ds.masks, ds.cameras)
+    want = freeze.object_probes(frozen, ds, z, sides, None, 6)
+    assert json.loads((out / "probes.json").read_text()) == json.loads(json.dumps(want))
 
 
 def test_freeze_rejects_unknown_checkpoint(pretrained: Path, tmp_path: Path) -> None:

@@ -3,9 +3,11 @@ import hashlib
 import json
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 from nerfrl import stages
+from nerfrl.errors import ConfigError
 from nerfrl.names import ENV_REVISIONS
 from nerfrl.rl.policy import PolicyInfo, env_kwargs
 from nerfrl.stages import ppo, split_params
@@ -24,6 +26,56 @@ def tiny_encoder_run(monkeypatch: pytest.MonkeyPatch, root: Path) -> tuple[Path,
     out.mkdir()
     cfg = ppo.Config(env="tiny", views=2, res=16, n_envs=1, normalize=True, **TINY)
     return out, ppo.run(cfg, {"encoder": enc_dir}, out), enc
+
+
+def spy_envs(monkeypatch: pytest.MonkeyPatch) -> tuple[list[dict], list[np.ndarray]]:
+    """(the keywords of every env the stages make, every shape those envs draw): in-process
+    only, so runs need n_envs=1 (shared with the eval tests)."""
+    import nerfrl.envs
+    from nerfrl.envs.scene import NerfrlEnv
+
+    made: list[dict] = []
+    drawn: list[np.ndarray] = []
+    real_make, real_sample = nerfrl.envs.make, NerfrlEnv.sample_shape
+
+    def make(name: str, **kwargs: object) -> NerfrlEnv:
+        made.append(kwargs)
+        return real_make(name, **kwargs)
+
+    def sample_shape(env: NerfrlEnv) -> np.ndarray:
+        drawn.append(real_sample(env))
+        return drawn[-1]
+
+    monkeypatch.setattr(nerfrl.envs, "make", make)
+    monkeypatch.setattr(NerfrlEnv, "sample_shape", sample_shape)
+    return made, drawn
+
+
+def test_keypoints_run_on_test_shapes_trains_and_evaluates_on_them(
+    monkeypatch: pytest.MonkeyPatch, tmp_path: Path
+) -> None:
+    from nerfrl.envs.door import DoorEnv
+
+    made, drawn = spy_envs(monkeypatch)
+    cfg = ppo.Config(env="door", state="keypoints", n_envs=1, shapes="test", **TINY)
+    ppo.run(cfg, {}, tmp_path)
+    assert made and all(kw["shapes"] == "test" for kw in made)
+    assert len(drawn) > 3 and all(DoorEnv.in_test_region(s) for s in drawn)
+    assert PolicyInfo.read(tmp_path).env_kwargs["shapes"] == "test"
+
+
+def test_shapes_split_enters_the_id_and_needs_the_multi_shape_env() -> None:
+    stage = stages.load("ppo")
+    cfg = stage.resolve("cpu", "door", [("flag", {"env": "door", "state": "keypoints"})]).cfg
+    assert "shapes" not in split_params(cfg)[0] and "shapes" not in env_kwargs(4, 64, False, None)
+    train = dataclasses.replace(cfg, shapes="train")
+    assert split_params(train)[0]["shapes"] == "train"
+    assert env_kwargs(4, 64, False, None, "train")["shapes"] == "train"
+    with pytest.raises(ConfigError, match="valid: train, test, all"):
+        dataclasses.replace(cfg, shapes="held-out")
+    for single in ({"state": "pose"}, {"single_shape": True}):
+        with pytest.raises(ConfigError, match="single-shape run"):
+            dataclasses.replace(cfg, shapes="test", **single)
 
 
 def test_encoder_run_writes_curve_checkpoints_and_policy_info(monkeypatch, tmp_path: Path) -> None:

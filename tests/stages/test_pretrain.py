@@ -132,74 +132,43 @@ def test_the_cpu_preset_gives_curl_the_nerfs_core_minutes() -> None:
     assert resolved.sources["steps"] == "preset cpu:door:decoder=curl"
 
 
-def old_artifact(tmp_path: Path, keep: set[str]) -> None:
-    """Rewrite a fresh artifact's model.json as an older version wrote it: only the encoder
-    arguments in `keep`."""
-    info = json.loads((tmp_path / "model.json").read_text())
-    info["encoder_kwargs"] = {k: v for k, v in info["encoder_kwargs"].items() if k in keep}
-    (tmp_path / "model.json").write_text(json.dumps(info))
+def test_artifact_ids_stay_what_earlier_releases_built() -> None:
+    """The Config's fields are declared in groups (models.config), but an id still hashes one
+    flat set of names and values: an artifact built before keeps its id."""
+    from nerfrl.stages import load, split_params
+    from nerfrl.store import artifact_id
 
+    stage = load("pretrain")
 
-@pytest.mark.parametrize("version", [1, 2])
-def test_version_1_and_2_artifacts_still_load(data_dir: Path, tmp_path: Path, version: int) -> None:
-    """Files written before the model options of version 3 load as the model they were: the
-    decoder's fields from OLDER_DEFAULTS, the encoder from its stored arguments (version 1 named
-    no norm and used GroupNorm)."""
-    from nerfrl.models.train import OLDER_DEFAULTS, load_checkpoint
+    def id_of(preset: str | None, env: str | None) -> str:
+        params = split_params(stage.resolve(preset, env, [("flag", {})]).cfg)[0]
+        return artifact_id("pretrain", stage.version, params, {"data": "x"})
 
-    norm = "group" if version == 1 else "batch"
-    pretrain.run(tiny(encoder="image", epochs=1, norm=norm), {"data": data_dir}, tmp_path)
-    cfg = json.loads((tmp_path / "config.json").read_text())
-    old = {k: v for k, v in cfg.items() if k not in OLDER_DEFAULTS}
-    (tmp_path / "config.json").write_text(json.dumps(old))
-    old_artifact(
-        tmp_path,
-        {"objects", "res", "latent", "compositional", "enc_res"}
-        | ({"norm"} if version == 2 else set()),
+    assert id_of(None, None) == "9ea93cfeb15dda049a46a38e93860eeff0fd7df243c4303912e9f208d6b014e5"
+    assert (
+        id_of("cpu", "door") == "702c985fbdbe792b8ff45c2beb19f5bbb6e8b6242c97c85ed60ebe3946725fcd"
     )
-    model, _, epoch = load_checkpoint(tmp_path, "last")
-    assert epoch == 1 and model.decoder.field.lat.out_features == cfg["width"]
-    assert type(model.encoder.cnn).__name__ == "ResNet18" and model.encoder.pool == "mean"
-    assert model.encoder.merge == "mean"
 
 
-def test_the_encoder_loads_from_its_stored_arguments(data_dir: Path, tmp_path: Path) -> None:
-    """Encoder options pretrain no longer offers (keypoints, ray inputs) live on in older
-    artifacts' model.json; the loader builds the encoder from there, not from config.json."""
-    from nerfrl.models.train import load_checkpoint
+def test_the_config_groups_are_one_flat_set_of_fields() -> None:
+    """Each group's fields, checks and docs live beside its component; the stage's Config is
+    their union, so every field stays a flag and a key of its own."""
+    from dataclasses import fields
 
-    pretrain.run(
-        tiny(encoder="image", epochs=1, hidden=24, **CONVNET), {"data": data_dir}, tmp_path
-    )
-    cfg = json.loads((tmp_path / "config.json").read_text())
-    (tmp_path / "config.json").write_text(json.dumps({**cfg, "hidden": 99, "keypoints": 4}))
-    model = load_checkpoint(tmp_path, "last")[0]
-    assert model.encoder.g[-1].out_features == 24 and model.encoder.kp is None
+    from nerfrl.flags import field_docs
+    from nerfrl.models.config import OptimConfig, ReportConfig
+    from nerfrl.models.decoders.config import DecoderConfig, SamplingConfig
+    from nerfrl.models.encoders.config import EncoderConfig
 
-
-def test_posed_artifacts_load_with_the_frame_they_trained_in(
-    data_dir: Path, tmp_path: Path
-) -> None:
-    """Posed fields read points in the frame stretched over the box; versions 6-8 (no
-    `pose_frame`, but `hierarchical`, in config.json) and version 9's `pose_frame = "iso"` read
-    the unstretched one."""
-    from nerfrl.models.train import load_checkpoint
-
-    pretrain.run(
-        tiny(encoder="image", epochs=1, pose=True, **CONVNET), {"data": data_dir}, tmp_path
-    )
-    cfg = json.loads((tmp_path / "config.json").read_text())
-    stretched = {}
-    versions = {
-        "now": {},
-        "v6-8": {"hierarchical": False},
-        "v9 box": {"hierarchical": False, "pose_frame": "box"},
-        "v9 iso": {"hierarchical": False, "pose_frame": "iso"},
-    }
-    for name, extra in versions.items():
-        (tmp_path / "config.json").write_text(json.dumps({**cfg, **extra}))
-        stretched[name] = load_checkpoint(tmp_path, "last")[0].decoder.field.stretch
-    assert stretched == {"now": True, "v6-8": False, "v9 box": True, "v9 iso": False}
+    names = [f.name for f in fields(pretrain.Config)]
+    groups = (EncoderConfig, DecoderConfig, SamplingConfig, OptimConfig, ReportConfig)
+    grouped = [f.name for g in groups for f in fields(g)]
+    assert names[: len(grouped)] == grouped and len(set(names)) == len(names)
+    assert set(field_docs(pretrain.Config)) == set(names)
+    with pytest.raises(ValueError, match="rays = 0 is invalid"):
+        SamplingConfig(rays=0)
+    with pytest.raises(ValueError, match="pretrain: val_samples = 0 is invalid"):
+        pretrain.Config(val_samples=0)
 
 
 def _spin() -> subprocess.Popen:
@@ -267,7 +236,7 @@ def test_max_minutes_fails_the_run_without_changing_what_it_computes(
 def test_the_learning_rate_schedule_ends_at_the_step_budget() -> None:
     from types import SimpleNamespace
 
-    from nerfrl.models.train import lr_at, planned_steps
+    from nerfrl.models.schedule import lr_at, planned_steps
 
     assert planned_steps(6, 100, 0) == 600 and planned_steps(6, 100, 250) == 250
     assert planned_steps(2, 100, 1000) == 200

@@ -48,6 +48,15 @@ class DoorEnv(NerfrlEnv):
         z = rng.uniform(0.06 + height / 2, 0.22 - height / 2)
         return np.array([x, z, width, height, rng.uniform(0.03, 0.05)])
 
+    @staticmethod
+    def in_test_region(shape: np.ndarray) -> bool:
+        """A handle centred high on the right of the panel (x > 3 cm, z > 15 cm; about 12% of
+        the shapes). The end-effector must line up beside the handle before it pushes, so these
+        shapes ask for a place to go that no training episode asks for, while training handles
+        cover each coordinate alone (high ones on the left, ones on the right lower down) and
+        the handles' sizes, hence how hard the push is, range as in training."""
+        return bool(shape[0] > 0.03 and shape[1] > 0.15)
+
     def _body_xml(self, shape: np.ndarray) -> str:
         hx, hz, hw, hh, hd = shape
         handle = (

@@ -13,7 +13,8 @@ from nerfrl.envs.door import DoorEnv
 
 class DoorPartsEnv(DoorEnv):
     """DoorEnv with the handle in a body of its own, welded to the sliding door: the same
-    physics, images, keypoints and state, the door's mask split into panel and handle."""
+    physics, images, keypoints, state and held-out shapes, the door's mask split into panel and
+    handle."""
 
     objects: ClassVar[tuple[str, ...]] = ("door", "handle", "pusher")
 

@@ -64,6 +64,15 @@ class MugEnv(NerfrlEnv):
         pole = [rng.uniform(0.06, 0.1), rng.uniform(0.14, 0.2), rng.uniform(0.004, 0.007)]
         return np.array([height, radius, reach, handle_h, zc, *pole])
 
+    @staticmethod
+    def in_test_region(shape: np.ndarray) -> bool:
+        """A long handle on a thick pole (handle reach > 3.9 cm, pole radius > 5.8 mm; about
+        12% of the shapes). Where the pole must go (the handle opening's centre) and how thick
+        it is are both seen in training, their combination never; the gap either side of the pole
+        in the opening (11-15 mm) lies inside the training range (4-17 mm), so the split tests
+        the unseen shape, not a tighter fit."""
+        return bool(shape[2] > 0.039 and shape[7] > 0.0058)
+
     def _body_xml(self, shape: np.ndarray) -> str:
         h, r, reach, hh, zc, pl, pz, pr = shape
         seg = r * np.tan(np.pi / RING) + 0.0005  # tangential half width: the ring closes

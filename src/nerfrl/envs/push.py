@@ -38,6 +38,14 @@ class PushEnv(NerfrlEnv):
     def _sample_shape(self, rng: np.random.Generator) -> np.ndarray:
         return np.concatenate([rng.uniform(0.03, 0.07, 3), [float(rng.integers(2))]])
 
+    @staticmethod
+    def in_test_region(shape: np.ndarray) -> bool:
+        """A box longer than 5.5 cm both ways on the table (sx, sy > 5.5 cm, any height or
+        colour; about 14% of the shapes). The pusher must go round the box to get behind it,
+        and every training box has a side of at most 5.5 cm, so no training box is this big
+        whichever way it is turned."""
+        return bool(shape[0] > 0.055 and shape[1] > 0.055)
+
     def _body_xml(self, shape: np.ndarray) -> str:
         half = shape[:3] / 2
         return f"""

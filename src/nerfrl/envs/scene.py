@@ -16,6 +16,7 @@ import mujoco  # noqa: E402
 import numpy as np  # noqa: E402
 
 from nerfrl.envs.render import MultiViewRenderer, tile_grid  # noqa: E402
+from nerfrl.names import SHAPE_SPLITS  # noqa: E402
 
 CONVENTION = (
     "cameras[v] = K [R | t] maps world points (metres) to u = depth * (col, row, 1); row 0 is the "
@@ -150,9 +151,14 @@ def box_corners(center: np.ndarray, xmat: np.ndarray, half: np.ndarray) -> np.nd
 class NerfrlEnv(gym.Env, metaclass=abc.ABCMeta):
     """Base class: builds the model from the task's XML at every reset, renders observations.
 
-    Subclasses set the class attributes and implement `_sample_shape`, `_body_xml`,
-    `_init_config`, `_restore`, `_apply_action`, `_success`, `_failed`, `_keypoints`, `_state`,
-    `oracle_action`.
+    Subclasses set the class attributes and implement `_sample_shape`, `in_test_region`,
+    `_body_xml`, `_init_config`, `_restore`, `_apply_action`, `_success`, `_failed`,
+    `_keypoints`, `_state`, `oracle_action`.
+
+    `shapes` picks the split an episode's shape comes from: "all" draws `_sample_shape` as it
+    is; "train" and "test" redraw (on the same generator, so deterministic per seed) until the
+    shape falls outside / inside `in_test_region`, i.e. `_sample_shape`'s distribution restricted
+    to that side.
     """
 
     metadata: ClassVar[dict[str, Any]] = {"render_modes": ["rgb_array"], "render_fps": 10}
@@ -179,14 +185,20 @@ class NerfrlEnv(gym.Env, metaclass=abc.ABCMeta):
         perturbed_views: bool = False,
         render_mode: str | None = None,
         observe: tuple[str, ...] = OBS_KEYS,
+        shapes: str = "all",
     ) -> None:
         if views < 1:
             raise ValueError(f"views must be >= 1, got {views}")
+        if shapes not in SHAPE_SPLITS:
+            raise ValueError(f"shapes must be one of {', '.join(SHAPE_SPLITS)}, got {shapes!r}")
+        if single_shape and shapes != "all":
+            raise ValueError(f"shapes = {shapes!r} needs the multi-shape env, not single_shape")
         if render_mode not in (None, "rgb_array"):
             raise ValueError(f"render_mode must be None or 'rgb_array', got {render_mode!r}")
         if unknown := sorted(set(observe) - set(OBS_KEYS)):
             raise ValueError(f"unknown observation keys {unknown}; choose from {list(OBS_KEYS)}")
         self.views, self.single_shape, self.perturbed_views = views, single_shape, perturbed_views
+        self.shapes = shapes
         self.height, self.width = (res, res) if isinstance(res, int) else (int(res[0]), int(res[1]))
         self.render_mode = render_mode
         self.n_cams = views * (2 if perturbed_views else 1)
@@ -254,10 +266,14 @@ class NerfrlEnv(gym.Env, metaclass=abc.ABCMeta):
 
     # --- gymnasium API --------------------------------------------------------------------
     def sample_shape(self) -> np.ndarray:
-        """Shape parameters for the next episode (fixed ones in the single-shape variant)."""
+        """Shape parameters for the next episode from the `shapes` split (fixed ones in the
+        single-shape variant)."""
         if self.single_shape:
             return np.asarray(self.default_shape, np.float64)
-        return self._sample_shape(self.np_random)
+        while True:
+            shape = self._sample_shape(self.np_random)
+            if self.shapes == "all" or self.in_test_region(shape) == (self.shapes == "test"):
+                return shape
 
     def reset(self, *, seed: int | None = None, options: dict | None = None):
         super().reset(seed=seed)
@@ -353,6 +369,12 @@ class NerfrlEnv(gym.Env, metaclass=abc.ABCMeta):
     @abc.abstractmethod
     def _sample_shape(self, rng: np.random.Generator) -> np.ndarray:
         """Random shape parameters [shape_dim]."""
+
+    @staticmethod
+    @abc.abstractmethod
+    def in_test_region(shape: np.ndarray) -> bool:
+        """Whether shape parameters [shape_dim] lie in the region held out of training: the
+        `test` split's shapes, which the `train` split never draws."""
 
     @abc.abstractmethod
     def _body_xml(self, shape: np.ndarray) -> str:

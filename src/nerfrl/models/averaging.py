@@ -1,5 +1,5 @@
 """Moving one network's weights toward another's: CURL's momentum key encoder and the training
-loop's weight average (`models.train.WeightAverage`) both do this."""
+loop's weight average (`models.schedule.WeightAverage`) both do this."""
 
 from __future__ import annotations
 

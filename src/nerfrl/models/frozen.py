@@ -11,7 +11,7 @@ import numpy as np
 import torch
 from torch import nn
 
-from nerfrl.models import build_encoder, stored_encoder_kwargs
+from nerfrl.models import legacy
 from nerfrl.models.encoders.resnet import fuse_batchnorm
 from nerfrl.models.records import EncoderInfo
 
@@ -33,7 +33,7 @@ class FrozenEncoder:
         """From a `freeze` artifact: encoder.json (name, kwargs, spec) + encoder.pt (weights)."""
         directory = Path(directory)
         info = EncoderInfo.read(directory)
-        encoder = build_encoder(info.encoder, stored_encoder_kwargs(info.encoder, info.kwargs))
+        encoder = legacy.stored_encoder(info.encoder, info.kwargs)
         state = torch.load(directory / "encoder.pt", map_location="cpu", weights_only=True)
         encoder.load_state_dict(state)
         return cls(encoder, info.spec, device)
@@ -79,8 +79,8 @@ def reconstructor(
 ) -> Callable[[np.ndarray, np.ndarray], np.ndarray] | None:
     """For a frozen NeRF-decoder encoder: (flat latent [D], cameras [V,3,4]) -> uint8 [V,H,W,3],
     the views rendered by its pretrain artifact's decoder at the frozen checkpoint; else None."""
+    from nerfrl.models.checkpoints import load_checkpoint
     from nerfrl.models.decoders import DECODERS
-    from nerfrl.models.train import load_checkpoint
 
     info = EncoderInfo.read(encoder_dir)
     if info.decoder not in DECODERS or DECODERS[info.decoder].kind != "nerf":

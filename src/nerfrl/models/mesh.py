@@ -33,7 +33,7 @@ from skimage.measure import marching_cubes
 from torch import Tensor
 
 from nerfrl.models import nerf
-from nerfrl.models.decoders import Decoder
+from nerfrl.models.decoders.base import Decoder
 
 COMPOSED = "composed"  # name of the composed scene's mesh in files and reports
 CAP = 1e-3  # cells between the box face and the cap of a solid it cuts

@@ -19,7 +19,7 @@ from torch import Tensor
 
 from nerfrl.models import nerf
 from nerfrl.models.data import Dataset
-from nerfrl.models.decoders import Decoder
+from nerfrl.models.decoders.base import Decoder
 from nerfrl.models.probe import SPREAD, r2, ridge_predict, standardise
 
 Targets = dict[str, dict[str, np.ndarray]]  # object -> target name -> [N] values

@@ -19,9 +19,13 @@ if TYPE_CHECKING:
     from nerfrl.models.records import EncoderInfo
 
 
-def env_kwargs(views: int, res: Any, single_shape: bool, state: str | None) -> dict[str, Any]:
-    """Constructor keywords of the environment; pose implies the single-shape variant."""
-    return {"views": views, "res": res, "single_shape": single_shape or state == "pose"}
+def env_kwargs(
+    views: int, res: Any, single_shape: bool, state: str | None, shapes: str = "all"
+) -> dict[str, Any]:
+    """Constructor keywords of the environment; pose implies the single-shape variant. `shapes`
+    appears only where it is a split, so the env_kwargs of an `all` policy read as before."""
+    kwargs = {"views": views, "res": res, "single_shape": single_shape or state == "pose"}
+    return kwargs if shapes == "all" else {**kwargs, "shapes": shapes}
 
 
 def make_featurizer(

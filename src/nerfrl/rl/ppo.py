@@ -24,6 +24,7 @@ import gymnasium as gym
 import numpy as np
 from stable_baselines3 import PPO
 from stable_baselines3.common.callbacks import BaseCallback
+from stable_baselines3.common.logger import Logger, configure
 from stable_baselines3.common.monitor import Monitor
 from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv, VecEnv
 
@@ -34,6 +35,8 @@ from nerfrl.rl.wrapper import EncodingVecEnv, FeaturizedEnv, Featurizer
 EnvFn = Callable[[], gym.Env]
 TRAIN_SEED_STRIDE = 1000
 """Training env j of run seed s starts from env seed 1000 s + j (all below EVAL_SEED_BASE)."""
+TENSORBOARD = "tensorboard"
+"""The folder of a ppo artifact holding its TensorBoard event files (`nerfrl board` reads it)."""
 
 
 @dataclass(frozen=True)
@@ -176,6 +179,21 @@ class _Progress:
             self.bar.stop()
 
 
+def tensorboard_logger(out_dir: Path) -> Logger:
+    """SB3's logger writing TensorBoard event files into out_dir/tensorboard, flushed at every
+    dump, so `nerfrl board` shows a run while it trains."""
+    return configure(str(out_dir / TENSORBOARD), ["tensorboard"])
+
+
+def log_eval(logger: Logger, step: int, summary: Summary) -> None:
+    """One evaluation's success rate, its 95% Wilson interval and mean return, written at once."""
+    logger.record("eval/success", summary.success_rate)
+    logger.record("eval/success_low", summary.ci_low)
+    logger.record("eval/success_high", summary.ci_high)
+    logger.record("eval/return", summary.mean_return)
+    logger.dump(step)
+
+
 class EvalCheckpointCallback(BaseCallback):
     """Evaluates on the fixed seeds every eval_every steps and saves a checkpoint every
     checkpoint_every steps; every checkpoint carries the evaluation of its own step."""
@@ -208,6 +226,7 @@ class EvalCheckpointCallback(BaseCallback):
             summary.episodes,
         )
         self.curve.append(point)
+        log_eval(self.logger, self.num_timesteps, summary)
         self.eval_seconds += time.perf_counter() - t
         self.bar.log(point)
         return point
@@ -262,13 +281,15 @@ def train(
     n_envs: int = 2,
     progress: bool = True,
 ) -> TrainResult:
-    """PPO on features; writes checkpoints/ and returns the learning curve."""
+    """PPO on features; writes checkpoints/ and TensorBoard event files (tensorboard/), and
+    returns the learning curve."""
     t0 = time.perf_counter()
     ckpt_dir = out_dir / "checkpoints"
     ckpt_dir.mkdir(parents=True, exist_ok=True)
     venv = featurized_vec_env(env_fn, featurizer, n_envs)
     eval_env = featurized_vec_env(env_fn, featurizer, n_envs)
     bar = _Progress(s.steps, progress)
+    logger = tensorboard_logger(out_dir)
     try:
         with one_torch_thread():
             model = PPO(
@@ -285,6 +306,7 @@ def train(
                 device="cpu",
                 verbose=0,
             )
+            model.set_logger(logger)
             venv.seed(TRAIN_SEED_STRIDE * s.seed)
             callback = EvalCheckpointCallback(eval_env, s, ckpt_dir, bar)
             t_learn = time.perf_counter()
@@ -292,6 +314,7 @@ def train(
             learn_seconds = time.perf_counter() - t_learn - callback.eval_seconds
             callback.checkpoint()
     finally:
+        logger.close()  # the event files are complete before the store hashes them
         bar.close()
         venv.close()
         eval_env.close()
@@ -302,11 +325,13 @@ def train(
 
 
 def random_curve(
-    env_fn: EnvFn, featurizer: Featurizer, s: TrainSettings, n_envs: int = 2
+    env_fn: EnvFn, featurizer: Featurizer, s: TrainSettings, out_dir: Path, n_envs: int = 2
 ) -> TrainResult:
-    """The reference curve of uniform random actions, evaluated at the same points as training."""
+    """The reference curve of uniform random actions, evaluated at the same points as training
+    (its eval scalars go to TensorBoard event files as a trained run's do)."""
     t0 = time.perf_counter()
     eval_env = EncodingVecEnv(make_vec_env(env_fn, n_envs), featurizer)
+    logger = tensorboard_logger(out_dir)
     steps = sorted({*range(0, s.steps, s.eval_every), s.steps})
     curve = []
     try:
@@ -318,7 +343,9 @@ def random_curve(
                 curve.append(
                     CurvePoint(step, summary.success_rate, summary.mean_return, 0, summary.episodes)
                 )
+                log_eval(logger, step, summary)
     finally:
+        logger.close()
         eval_env.close()
     seconds = time.perf_counter() - t0
     return TrainResult(curve, [], s.steps, seconds, seconds)

@@ -6,6 +6,10 @@ box, and the door's end-effector moves in random planar directions from random c
 
 The n samples are cut into fixed-size shards, each with its own seed derived from (seed, shard),
 so the data does not depend on how many worker processes render them.
+
+`shapes` collects one side of the env's held-out shape region (`in_test_region`): "train" for
+encoders that must never see the test shapes, "test" to score them there; "all" (the default) is
+the dataset as it was before the split existed, the same bytes under the same id.
 """
 
 from __future__ import annotations
@@ -17,10 +21,10 @@ from collections.abc import Iterator
 from dataclasses import asdict, dataclass
 from itertools import chain
 from pathlib import Path
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING, Any, ClassVar
 
-from nerfrl.errors import as_res, check_fields
-from nerfrl.names import ENV_NAMES
+from nerfrl.errors import ConfigError, as_res, check_fields
+from nerfrl.names import ENV_NAMES, SHAPE_SPLITS
 
 if TYPE_CHECKING:
     import numpy as np
@@ -28,7 +32,7 @@ if TYPE_CHECKING:
 VERSION = 3  # bumped whenever one config would now build a different artifact
 INPUTS: dict[str, str] = {}
 RESUMABLE = True  # finished shards of a killed run are reused by the next run of the same id
-SUMMARY = ("env", "n", "views", "res", "seed")
+SUMMARY = ("env", "n", "views", "res", "seed", "shapes")
 SHARD = 64  # samples per shard: fixes the data layout independently of `workers`
 CHUNK = 16  # samples per zarr chunk (divides SHARD, so shards write whole chunks)
 
@@ -44,7 +48,10 @@ class Config:
     seed: int = 0  # seeds every shard's scenes and actions
     single_shape: bool = False  # one fixed object shape (the paper's single-shape variants)
     perturbed_views: bool = False  # also V perturbed views per sample (Multi-CURL's pairs)
+    shapes: str = "all"  # train, test (the env's held-out shape region) or all shapes
     workers: int = 2  # worker processes (not part of the id: the bytes do not depend on it)
+
+    LATE_FIELDS: ClassVar[frozenset[str]] = frozenset({"shapes"})
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "res", as_res(self.res))  # square: an int, so old ids stay
@@ -52,8 +59,13 @@ class Config:
             self,
             positive=("n", "views", "res", "workers"),
             nonnegative=("seed",),
-            choices={"env": ENV_NAMES},
+            choices={"env": ENV_NAMES, "shapes": SHAPE_SPLITS},
         )
+        if self.single_shape and self.shapes != "all":
+            raise ConfigError(
+                f"collect: shapes = {self.shapes!r} splits the shapes of the multi-shape env; "
+                "single_shape has one shape: use shapes = all"
+            )
 
     @property
     def size(self) -> tuple[int, int]:
@@ -95,6 +107,7 @@ def _make_env(cfg: Config):
         res=cfg.res,
         single_shape=cfg.single_shape,
         perturbed_views=cfg.perturbed_views,
+        shapes=cfg.shapes,
     ).unwrapped
 
 
@@ -271,21 +284,22 @@ def run(cfg: Config, inputs: dict[str, Path], out_dir: Path) -> dict[str, float 
     group.create_array("episode", data=np.concatenate(numbered), chunks=(CHUNK,))
     shutil.rmtree(cache)
     seconds = time.perf_counter() - t0
-    group.attrs.update(
-        {
-            "env": cfg.env,
-            "objects": list(cls.objects),
-            "views": cfg.views,
-            "res": list(cfg.size),
-            "camera_names": [f"view{i}" for i in range(cfg.views)],
-            "convention": CONVENTION,
-            "workspace": [list(w) for w in cls.workspace],
-            "single_shape": cfg.single_shape,
-            "seed": cfg.seed,
-            "n": cfg.n,
-            "perturbed_views": cfg.perturbed_views,
-        }
-    )
+    attrs = {
+        "env": cfg.env,
+        "objects": list(cls.objects),
+        "views": cfg.views,
+        "res": list(cfg.size),
+        "camera_names": [f"view{i}" for i in range(cfg.views)],
+        "convention": CONVENTION,
+        "workspace": [list(w) for w in cls.workspace],
+        "single_shape": cfg.single_shape,
+        "seed": cfg.seed,
+        "n": cfg.n,
+        "perturbed_views": cfg.perturbed_views,
+    }
+    if cfg.shapes != "all":  # a split only: an `all` dataset's attrs stay as they were before
+        attrs["shapes"] = cfg.shapes
+    group.attrs.update(attrs)
     rendered = cfg.n - sum(len(s["step"]) for s in reused.values())
     return {
         "n": cfg.n,

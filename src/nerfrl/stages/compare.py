@@ -4,8 +4,9 @@ Per environment, one curve per method: mean success over seeds against environme
 68% confidence band (as the paper's figures), as PNG, SVG and PDF. Per (env, method) a table of
 final success, area under the curve and the IQM of final success over seeds with a stratified
 bootstrap CI, also at each step of `at_steps` that all of a method's runs reach. Artifact:
-curves_<env>.{png,svg,pdf}, curves.csv, summary.csv, summary.md, and runs.csv (every run's own
-curve: what `experiments/pool_runs.py` pools with runs an earlier machine's store no longer has).
+curves_<env>.{png,svg,pdf}, curves.csv, summary.csv, summary.md, and runs.csv: the curve file,
+every run's own curve with the ids of its lineage, which `nerfrl run` publishes beside a study's
+tables and pools with the curve files of stores that no longer exist (`pool`).
 """
 
 from __future__ import annotations
@@ -13,6 +14,7 @@ from __future__ import annotations
 import csv
 import json
 import re
+from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
@@ -25,7 +27,7 @@ if TYPE_CHECKING:
 
     from nerfrl.models.records import EncoderInfo
 
-VERSION = 5  # bumped whenever one config would now build a different artifact
+VERSION = 6  # 6: runs.csv names each run's lineage
 INPUTS: dict[str, str] = {"runs": "ppo"}
 """A variable number of ppo artifacts, passed as inputs "runs.0", "runs.1", ..."""
 SUMMARY = ("confidence",)
@@ -58,6 +60,11 @@ class Config:
 PRESETS: dict[str, dict[str, Any]] = {"tiny": {"resamples": 200}, "cpu": {}, "paper": {}}
 
 
+LINEAGE = ("ppo", "encoder", "pretrain", "data")
+"""The ids a curve file names for each run: the ppo run, its frozen encoder, the pretrain and
+the dataset that encoder came from (empty for state runs and for files written before v6)."""
+
+
 @dataclass(frozen=True)
 class Run:
     env: str
@@ -65,6 +72,8 @@ class Run:
     seed: int
     steps: np.ndarray
     success: np.ndarray
+    lineage: tuple[str, str, str, str] = ("", "", "", "")
+    """The ids of LINEAGE, in its order."""
 
 
 def env_variant(config: dict[str, object]) -> str:
@@ -127,6 +136,7 @@ def load_runs(inputs: dict[str, Path]) -> list[Run]:
         [label(info, enc) for info, enc, _ in runs],
         [None if enc is None else enc.checkpoint for _, enc, _ in runs],
     )
+    keys = [key for _, key in sorted(slots.items())]
     return [
         Run(
             env_variant(info.config),
@@ -134,9 +144,17 @@ def load_runs(inputs: dict[str, Path]) -> list[Run]:
             int(info.config["seed"]),
             np.array([p["step"] for p in curve], dtype=np.float64),
             np.array([p["success_rate"] for p in curve], dtype=np.float64),
+            _lineage(inputs, key),
         )
-        for (info, _, curve), name in zip(runs, names, strict=True)
+        for (info, _, curve), name, key in zip(runs, names, keys, strict=True)
     ]
+
+
+def _lineage(inputs: dict[str, Path], key: str) -> tuple[str, str, str, str]:
+    """The LINEAGE ids of the run in slot `key` (artifact folders are named by their id)."""
+    slots = (key, f"{key}.encoder", f"{key}.encoder.pretrain", f"{key}.encoder.pretrain.data")
+    ids = [Path(inputs[s]).name if s in inputs else "" for s in slots]
+    return ids[0], ids[1], ids[2], ids[3]
 
 
 def align(runs: list[Run]) -> tuple[np.ndarray, np.ndarray]:
@@ -175,14 +193,17 @@ def run(cfg: Config, inputs: dict[str, Path], out_dir: Path) -> dict[str, float 
 
 
 RUN_FIELDS = ("env", "method", "seed", "step", "success")
+"""The columns of a curve file (runs.csv) before the lineage; files of compare v5 and older
+have only these."""
 
 
 def write_runs(path: Path, runs: list[Run]) -> None:
-    """One row per run and evaluation step: each run's own curve."""
+    """The curve file: one row per run and evaluation step (RUN_FIELDS, then LINEAGE)."""
     _write_csv(
         path,
         [
             {"env": r.env, "method": r.method, "seed": r.seed, "step": int(s), "success": float(v)}
+            | dict(zip(LINEAGE, r.lineage, strict=True))
             for r in runs
             for s, v in zip(r.steps, r.success, strict=True)
         ],
@@ -190,18 +211,24 @@ def write_runs(path: Path, runs: list[Run]) -> None:
 
 
 def read_runs(path: Path) -> list[Run]:
-    """The runs of a runs.csv, in their order of first appearance."""
+    """The runs of a curve file, in their order of first appearance; a file without the
+    lineage columns (written before they existed) gives runs with empty lineage."""
     import numpy as np
 
     with path.open(newline="") as f:
         rows = list(csv.DictReader(f))
-    if not rows or tuple(rows[0]) != RUN_FIELDS:
-        raise ValueError(f"{path}: not a runs.csv (columns {', '.join(RUN_FIELDS)})")
-    curves: dict[tuple[str, str, int], list[tuple[int, float]]] = {}
-    for r in rows:
-        curves.setdefault((r["env"], r["method"], int(r["seed"])), []).append(
-            (int(r["step"]), float(r["success"]))
+    if not rows or tuple(rows[0]) not in (RUN_FIELDS, RUN_FIELDS + LINEAGE):
+        raise ValueError(
+            f"{path}: not a curve file (columns {', '.join(RUN_FIELDS + LINEAGE)}, "
+            "the last four optional)"
         )
+    curves: dict[tuple[str, str, int], list[tuple[int, float]]] = {}
+    lineage: dict[tuple[str, str, int], tuple[str, str, str, str]] = {}
+    for r in rows:
+        key = (r["env"], r["method"], int(r["seed"]))
+        curves.setdefault(key, []).append((int(r["step"]), float(r["success"])))
+        ids = [r.get(k, "") for k in LINEAGE]
+        lineage[key] = (ids[0], ids[1], ids[2], ids[3])
     return [
         Run(
             env,
@@ -209,9 +236,24 @@ def read_runs(path: Path) -> list[Run]:
             seed,
             np.array([s for s, _ in c], np.float64),
             np.array([v for _, v in c], np.float64),
+            lineage[(env, method, seed)],
         )
         for (env, method, seed), c in curves.items()
     ]
+
+
+def pool(files: Sequence[Path], runs: Sequence[Run] = ()) -> tuple[list[Run], list[str]]:
+    """Every run of the curve files and then of `runs`, one per (env, method, seed): where two
+    meet, the later one is kept. -> (runs, one line per replaced run)."""
+    kept: dict[tuple[str, str, int], Run] = {}
+    notes = []
+    for source, group in [*((str(p), read_runs(p)) for p in files), ("this store", list(runs))]:
+        for r in group:
+            key = (r.env, r.method, r.seed)
+            if key in kept:
+                notes.append(f"{source} replaces {r.env} / {r.method} / seed {r.seed}")
+            kept[key] = r
+    return list(kept.values()), notes
 
 
 def summarise(cfg: Config, runs: list[Run], out_dir: Path) -> dict[str, float | int | str]:

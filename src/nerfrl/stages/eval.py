@@ -3,7 +3,10 @@
 The policy is never retrained; mask perturbations (paper appendix, "Mask Perturbations") change
 the masks fed to the frozen encoder, never the images. Test episodes use env seeds
 2*10**6 + 10**4 seed + i, disjoint from the training-time evaluation seeds that chose the best
-checkpoint. Artifact: eval.json, episodes.csv and videos/episode_*.gif (views side by side; under
+checkpoint. `shapes` picks the split the test episodes draw their shapes from, whatever the
+policy trained on: "all" (the default) is every shape, as before the split existed (the envs of
+every policy trained on `all`); "train" / "test" tests on one side of the env's held-out region.
+Artifact: eval.json, episodes.csv and videos/episode_*.gif (views side by side; under
 mask perturbation a row shows the views cut to the perturbed masks the encoder received; for
 NeRF encoders a last row shows the decoder's reconstruction from the current latent).
 """
@@ -14,15 +17,16 @@ import csv
 import json
 from dataclasses import asdict, dataclass
 from pathlib import Path
-from typing import Any
+from typing import Any, ClassVar
 
 from nerfrl.errors import ConfigError, check_fields
+from nerfrl.names import SHAPE_SPLITS
 
 VERSION = 2  # 2: the convnet runs NCHW (latents equal to float rounding)
 INPUTS: dict[str, str] = {"policy": "ppo"}
 """The frozen encoder and its pretrain artifact come as the policy's lineage ("policy.encoder",
 "policy.encoder.pretrain"); state policies have none."""
-SUMMARY = ("checkpoint", "mask_perturb", "episodes")
+SUMMARY = ("checkpoint", "mask_perturb", "episodes", "shapes")
 
 
 @dataclass(frozen=True)
@@ -42,10 +46,15 @@ class Config:
     """Number of test rollouts written as GIFs (views side by side)."""
     seed: int = 0
     """Offsets the test seeds and seeds the perturbation patches."""
+    shapes: str = "all"
+    """The shapes the test episodes draw, whatever the policy trained on: train, test (the
+    env's held-out region) or all (every shape, as before the split)."""
     n_envs: int = 2
     """Parallel environments (worker processes)."""
     device: str = "auto"
     """Where the encoder runs ("auto" = cuda when available); excluded from the id."""
+
+    LATE_FIELDS: ClassVar[frozenset[str]] = frozenset({"shapes"})
 
     def __post_init__(self) -> None:
         check_fields(
@@ -53,7 +62,7 @@ class Config:
             positive=("episodes", "patch_frac", "n_envs"),
             nonnegative=("video", "seed"),
             fraction=("patch_frac",),
-            choices={"mask_perturb": ("none", "low", "high")},
+            choices={"mask_perturb": ("none", "low", "high"), "shapes": SHAPE_SPLITS},
         )
 
 
@@ -65,20 +74,26 @@ PRESETS: dict[str, dict[str, Any]] = {
 
 
 def check(cfg: Config, inputs: dict[str, Path]) -> None:
-    """Before anything is built: masks to perturb, and the checkpoint asked for."""
+    """Before anything is built: masks to perturb, shapes to split, and the checkpoint asked
+    for."""
     from nerfrl.rl.policy import PolicyInfo
     from nerfrl.rl.ppo import select_checkpoint
 
     info = PolicyInfo.read(Path(inputs["policy"]))
     if cfg.mask_perturb != "none" and info.state is not None:
         raise ConfigError("mask perturbations need an encoder policy (state policies see no masks)")
+    if cfg.shapes != "all" and info.env_kwargs.get("single_shape"):
+        raise ConfigError(
+            f"eval: shapes = {cfg.shapes!r} splits the shapes of the multi-shape env; this "
+            "policy's env is the single-shape one: use shapes = all"
+        )
     if info.state != "random":
         select_checkpoint(Path(inputs["policy"]), cfg.checkpoint)
 
 
 def run(cfg: Config, inputs: dict[str, Path], out_dir: Path) -> dict[str, float | int | str]:
     """Roll the policy out on the test seeds and summarise success with a 95% Wilson interval."""
-    from nerfrl.models.train import resolve_device
+    from nerfrl.models.device import resolve_device
     from nerfrl.rl.evaluate import (
         PERTURBATIONS,
         TEST_SEED_BASE,
@@ -93,13 +108,14 @@ def run(cfg: Config, inputs: dict[str, Path], out_dir: Path) -> dict[str, float 
 
     ppo_dir = Path(inputs["policy"])
     info = PolicyInfo.read(ppo_dir)
+    kwargs = {**info.env_kwargs, "shapes": cfg.shapes}
     encoder_dir = Path(inputs["policy.encoder"]) if "policy.encoder" in inputs else None
     n_patches = PERTURBATIONS[cfg.mask_perturb]
     perturb = MaskPerturbation(n_patches, cfg.patch_frac, cfg.seed) if n_patches else None
     featurizer = make_featurizer(
         info.env,
         info.state,
-        info.env_kwargs,
+        kwargs,
         encoder_dir,
         str(resolve_device(cfg.device)),
         info.normalize,
@@ -107,7 +123,7 @@ def run(cfg: Config, inputs: dict[str, Path], out_dir: Path) -> dict[str, float 
     )
     keep = ("images",) if cfg.video else ()
     keys = tuple(dict.fromkeys(featurizer.keys + keep))
-    env_fn = NerfrlEnvFn(info.env, tuple(sorted(info.env_kwargs.items())), keys)
+    env_fn = NerfrlEnvFn(info.env, tuple(sorted(kwargs.items())), keys)
     venv = EncodingVecEnv(make_vec_env(env_fn, cfg.n_envs), featurizer, keep)
     step, policy = 0, None
     if info.state != "random":
@@ -145,6 +161,7 @@ def run(cfg: Config, inputs: dict[str, Path], out_dir: Path) -> dict[str, float 
         **asdict(summary),
         "checkpoint_step": step,
         "mask_perturb": cfg.mask_perturb,
+        "shapes": cfg.shapes,
         "method": info.method,
         "env": info.env,
     }

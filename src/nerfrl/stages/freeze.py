@@ -8,11 +8,18 @@ from __future__ import annotations
 import json
 from dataclasses import asdict, dataclass
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 from nerfrl.errors import check_fields
 from nerfrl.names import method_label
 
-VERSION = 3  # bumped whenever one config would now build a different artifact
+if TYPE_CHECKING:
+    import numpy as np
+
+    from nerfrl.models.data import Dataset
+    from nerfrl.models.frozen import FrozenEncoder
+
+VERSION = 4  # bumped whenever one config would now build a different artifact
 INPUTS: dict[str, str] = {"pretrain": "pretrain"}  # optional "probe": a collect artifact
 SUMMARY: tuple[str, ...] = ("checkpoint",)
 
@@ -34,7 +41,7 @@ PRESETS: dict[str, dict[str, object]] = {"tiny": {}, "cpu": {}, "paper": {}}
 
 def check(cfg: Config, inputs: dict[str, Path]) -> None:
     """Before anything is built: the checkpoint exists."""
-    from nerfrl.models.train import checkpoint_epoch
+    from nerfrl.models.checkpoints import checkpoint_epoch
 
     checkpoint_epoch(Path(inputs["pretrain"]), cfg.checkpoint)
 
@@ -47,11 +54,12 @@ def run(cfg: Config, inputs: dict[str, Path], out_dir: Path) -> dict:
     import numpy as np
     import torch
 
-    from nerfrl.models.data import load
+    from nerfrl.models.checkpoints import load_checkpoint
+    from nerfrl.models.data import load, split
+    from nerfrl.models.device import resolve_device, set_threads
     from nerfrl.models.frozen import FrozenEncoder
     from nerfrl.models.probe import ridge_r2
     from nerfrl.models.records import EncoderInfo
-    from nerfrl.models.train import load_checkpoint, resolve_device, set_threads
 
     set_threads()
     pre = Path(inputs["pretrain"])
@@ -67,6 +75,7 @@ def run(cfg: Config, inputs: dict[str, Path], out_dir: Path) -> dict:
     spec.pop("n")
     spec.pop("perturbed")
     method = method_label(info["encoder"], info["decoder"])
+    pretrain_cfg = json.loads((pre / "config.json").read_text())
     EncoderInfo(
         encoder=info["encoder"],
         spec=spec,
@@ -75,7 +84,7 @@ def run(cfg: Config, inputs: dict[str, Path], out_dir: Path) -> dict:
         method=method,
         checkpoint=epoch,
         dim=int(encoder.m_lat * encoder.k),
-        config=json.loads((pre / "config.json").read_text()),
+        config=pretrain_cfg,
     ).write(out_dir)
     frozen = FrozenEncoder.load(out_dir, device=str(resolve_device(cfg.device)))
     z = frozen.encode(ds.images, ds.masks, ds.cameras)
@@ -92,24 +101,34 @@ def run(cfg: Config, inputs: dict[str, Path], out_dir: Path) -> dict:
     }
     if ds.state is not None and ds.keypoints is not None:
         other = load(Path(inputs["probe"])) if "probe" in inputs else None
-        probes = object_probes(frozen, ds, z, other, cfg.probe_fit)
+        # the pretrain's own split: its held-out episodes are the ones the encoder never saw
+        sides = split(ds.episode, pretrain_cfg["val_fraction"], pretrain_cfg["seed"])
+        probes = object_probes(frozen, ds, z, sides, other, cfg.probe_fit)
         (out_dir / "probes.json").write_text(json.dumps(probes, indent=1))
         metrics |= {k: v for k, v in probes.items() if k.endswith("_r2_mean")}
+        metrics["heldout_episodes"] = len(np.unique(ds.episode[sides[1]]))
     return metrics
 
 
-def object_probes(frozen, ds, z, other, fit: int) -> dict[str, float]:  # noqa: ANN001
-    """Per-object probes fit on up to `fit` training-split samples of `ds`; scored on its
-    held-out episodes ("heldout_*") and on `other` ("other_*", a dataset of another seed)."""
+def object_probes(
+    frozen: FrozenEncoder,
+    ds: Dataset,
+    z: np.ndarray,
+    sides: tuple[np.ndarray, np.ndarray],
+    other: Dataset | None,
+    fit: int,
+) -> dict[str, float]:
+    """Per-object probes of latents `z` of `ds`, fit on up to `fit` samples of the training side
+    of `sides` (the pretrain's train and held-out sample indices); scored on its held-out
+    episodes ("heldout_*") and on `other` ("other_*", a dataset of another seed)."""
     import numpy as np
 
-    from nerfrl.models.data import split
     from nerfrl.models.report import probe_report, probe_targets, summarise_probes
 
     objects = list(ds.spec.objects)
     m = frozen.encoder.m_lat
     lat = z.reshape(len(z), m, -1)
-    train, held = split(ds.episode, 0.1, 0)
+    train, held = sides
     rng = np.random.default_rng(0)
     fit_idx = rng.choice(train, min(fit, len(train)), replace=False)
     targets = probe_targets(ds.spec.env, ds.state, ds.keypoints, objects)

@@ -2,7 +2,9 @@
 
 Artifact: curve.csv / curve.json / curve.png (success rate, mean return and training episodes
 at every evaluation point), checkpoints/step_*.zip, checkpoints.json (step, file, eval success),
-ppo.json (rl.policy.PolicyInfo: config, method label, encoder names and spec, feature dim).
+ppo.json (rl.policy.PolicyInfo: config, method label, encoder names and spec, feature dim),
+tensorboard/events.out.tfevents.* (SB3's rollout/ and train/ scalars and eval/ success with its
+95% interval and return, written while it runs; `nerfrl board` shows them).
 """
 
 from __future__ import annotations
@@ -14,12 +16,12 @@ from pathlib import Path
 from typing import Any, ClassVar
 
 from nerfrl.errors import ConfigError, as_res, check_fields
-from nerfrl.names import ENV_NAMES, STATES
+from nerfrl.names import ENV_NAMES, SHAPE_SPLITS, STATES
 
 VERSION = 3  # 3: the convnet runs NCHW (latents equal to float rounding)
 INPUTS: dict[str, str] = {"encoder": "freeze"}
 """The encoder slot is optional: state runs (cfg.state set) get no inputs."""
-SUMMARY = ("env", "state", "steps", "seed")
+SUMMARY = ("env", "state", "steps", "seed", "shapes")
 
 
 @dataclass(frozen=True)
@@ -51,6 +53,9 @@ class Config:
     """The one-shape variant of the env; an encoder run takes its data's."""
     normalize: bool = False
     """Standardise latents with the frozen encoder's latent_stats (the paper does not)."""
+    shapes: str = "all"
+    """The shapes the training envs (and the training-time evaluations that choose the best
+    checkpoint) draw: train, test (the env's held-out region, `in_test_region`) or all."""
     n_steps: int = 2048
     """SB3 PPO rollout length per env (SB3 default)."""
     batch_size: int = 64
@@ -69,7 +74,7 @@ class Config:
     """Where the encoder runs ("auto" = cuda when available); excluded from the id."""
 
     LATE_FIELDS: ClassVar[frozenset[str]] = frozenset(
-        {"n_epochs", "learning_rate", "ent_coef", "gamma", "gae_lambda"}
+        {"n_epochs", "learning_rate", "ent_coef", "gamma", "gae_lambda", "shapes"}
     )
 
     def __post_init__(self) -> None:
@@ -89,8 +94,13 @@ class Config:
                 "learning_rate",
             ),
             nonnegative=("seed",),
-            choices={"env": ENV_NAMES, "state": (None, *STATES)},
+            choices={"env": ENV_NAMES, "state": (None, *STATES), "shapes": SHAPE_SPLITS},
         )
+        if self.shapes != "all" and (self.single_shape or self.state == "pose"):
+            raise ConfigError(
+                f"ppo: shapes = {self.shapes!r} splits the shapes of the multi-shape env; a "
+                "single-shape run (single_shape, state pose) has one shape: use shapes = all"
+            )
         if not (0.0 <= self.ent_coef and 0.0 < self.gamma <= 1.0 and 0.0 <= self.gae_lambda <= 1.0):
             raise ConfigError(
                 f"ppo: ent_coef = {self.ent_coef}, gamma = {self.gamma}, "
@@ -156,8 +166,8 @@ def check_config(cfg: Config, spec: dict[str, Any] | None) -> None:
 
 def run(cfg: Config, inputs: dict[str, Path], out_dir: Path) -> dict[str, float | int | str]:
     """Train (or, for state="random", only evaluate) and write the learning curve."""
+    from nerfrl.models.device import resolve_device
     from nerfrl.models.records import EncoderInfo
-    from nerfrl.models.train import resolve_device
     from nerfrl.plots import plot_run
     from nerfrl.rl.policy import PolicyInfo, env_kwargs, make_featurizer, method_label
     from nerfrl.rl.ppo import NerfrlEnvFn, TrainSettings, random_curve, train, write_curve
@@ -166,18 +176,29 @@ def run(cfg: Config, inputs: dict[str, Path], out_dir: Path) -> dict[str, float 
     meta = None if encoder_dir is None else EncoderInfo.read(encoder_dir)
     spec = None if meta is None else meta.spec
     check_config(cfg, spec)
-    kwargs = env_kwargs(cfg.views, cfg.res, cfg.single_shape, cfg.state)
+    kwargs = env_kwargs(cfg.views, cfg.res, cfg.single_shape, cfg.state, cfg.shapes)
     featurizer = make_featurizer(
         cfg.env, cfg.state, kwargs, encoder_dir, str(resolve_device(cfg.device)), cfg.normalize
     )
     env_fn = NerfrlEnvFn(cfg.env, tuple(sorted(kwargs.items())), featurizer.keys)
     s = TrainSettings.of(cfg)
+    label = method_label(cfg.state, meta)
+    encoder = (
+        None
+        if meta is None
+        else {
+            "encoder": meta.encoder,
+            "decoder": meta.decoder,
+            "spec": {k: v for k, v in meta.spec.items() if k != "cameras"},
+        }
+    )
+    # first, so that `nerfrl board` can name the run while it trains
+    PolicyInfo(asdict(cfg), label, encoder, featurizer.dim, kwargs).write(out_dir)
     if cfg.state == "random":
-        result = random_curve(env_fn, featurizer, s, cfg.n_envs)
+        result = random_curve(env_fn, featurizer, s, out_dir, cfg.n_envs)
     else:
         result = train(env_fn, featurizer, s, out_dir, cfg.n_envs)
     write_curve(result.curve, out_dir)
-    label = method_label(cfg.state, meta)
     plot_run(
         [p.step for p in result.curve],
         [p.success_rate for p in result.curve],
@@ -188,16 +209,6 @@ def run(cfg: Config, inputs: dict[str, Path], out_dir: Path) -> dict[str, float 
     (out_dir / "checkpoints.json").write_text(
         json.dumps([asdict(c) for c in result.checkpoints], indent=1)
     )
-    encoder = (
-        None
-        if meta is None
-        else {
-            "encoder": meta.encoder,
-            "decoder": meta.decoder,
-            "spec": {k: v for k, v in meta.spec.items() if k != "cameras"},
-        }
-    )
-    PolicyInfo(asdict(cfg), label, encoder, featurizer.dim, kwargs).write(out_dir)
     success = [p.success_rate for p in result.curve]
     return {
         "final_success": success[-1],

@@ -74,8 +74,8 @@ def check(cfg: Config, inputs: dict[str, Path]) -> None:
     has."""
     import zarr
 
+    from nerfrl.models.checkpoints import checkpoint_epoch
     from nerfrl.models.decoders import DECODERS
-    from nerfrl.models.train import checkpoint_epoch
 
     info = json.loads((Path(inputs["pretrain"]) / "model.json").read_text())
     if not DECODERS[info["decoder"]].cls.has_field:
@@ -99,8 +99,9 @@ def run(cfg: Config, inputs: dict[str, Path], out_dir: Path) -> dict:
     import torch
     from PIL import Image
 
+    from nerfrl.models.checkpoints import load_checkpoint
     from nerfrl.models.data import load, to_batch
-    from nerfrl.models.train import load_checkpoint, resolve_device, set_threads
+    from nerfrl.models.device import resolve_device, set_threads
 
     set_threads()
     pre = Path(inputs["pretrain"])

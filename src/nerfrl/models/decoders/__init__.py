@@ -1,11 +1,16 @@
-"""Decoders / objectives that supervise an encoder; each row names the encoders it can train."""
+"""Decoders / objectives that supervise an encoder; each row names the encoders it can train.
+
+The registry and `config` (the pretrain fields that shape a decoder) import no torch, so the CLI
+checks names and builds configs without it; a spec's `cls` imports its class.
+"""
+
+from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
-from nerfrl.models.decoders.base import Decoder
-from nerfrl.models.decoders.contrastive import ContrastiveDecoder
-from nerfrl.models.decoders.conv import ConvDecoder
-from nerfrl.models.decoders.nerf import NerfDecoder
+if TYPE_CHECKING:
+    from nerfrl.models.decoders.base import Decoder
 
 
 @dataclass(frozen=True)
@@ -21,14 +26,16 @@ class DecoderSpec:
     @property
     def cls(self) -> type[Decoder]:
         """The decoder class of this kind (its capability flags answer without building it)."""
-        return DECODER_CLASSES[self.kind]
+        return decoder_classes()[self.kind]
 
 
-DECODER_CLASSES: dict[str, type[Decoder]] = {
-    "nerf": NerfDecoder,
-    "conv": ConvDecoder,
-    "contrastive": ContrastiveDecoder,
-}
+def decoder_classes() -> dict[str, type[Decoder]]:
+    """Each kind's decoder class (imports torch)."""
+    from nerfrl.models.decoders.contrastive import ContrastiveDecoder
+    from nerfrl.models.decoders.conv import ConvDecoder
+    from nerfrl.models.decoders.nerf import NerfDecoder
+
+    return {"nerf": NerfDecoder, "conv": ConvDecoder, "contrastive": ContrastiveDecoder}
 
 
 DECODERS: dict[str, DecoderSpec] = {
@@ -40,12 +47,4 @@ DECODERS: dict[str, DecoderSpec] = {
     "multi-curl": DecoderSpec("contrastive", True, ("image", "field"), pairs="views"),  # TCN pairs
 }
 
-__all__ = [
-    "DECODERS",
-    "DECODER_CLASSES",
-    "ContrastiveDecoder",
-    "ConvDecoder",
-    "Decoder",
-    "DecoderSpec",
-    "NerfDecoder",
-]
+__all__ = ["DECODERS", "DecoderSpec", "decoder_classes"]

@@ -2,26 +2,13 @@
 
 from __future__ import annotations
 
-from typing import Protocol
-
 import torch
 from torch import Tensor, nn
 
 from nerfrl.models import nerf
+from nerfrl.models.decoders.config import DecoderConfig
 from nerfrl.models.decoders.head import FieldHead
 from nerfrl.names import CONDITIONS
-
-
-class MlpConfig(Protocol):
-    """The pretrain Config fields that shape this field (their docs live there)."""
-
-    width: int
-    depth: int
-    freqs: int
-    condition: str
-    embed: int
-    sigma_bias: float
-    rgb_bias: float
 
 
 class MlpField(nn.Module):
@@ -31,12 +18,12 @@ class MlpField(nn.Module):
 
     condition="every" adds a projection of z to every hidden layer too (as in conditional
     occupancy networks): at initialisation z then moves the field as much as x does, instead of
-    entering once beside a positional encoding that dwarfs it; "film" adds a scale beside every
-    shift. `freqs=0` feeds x itself (the authors' field). `embed` > 0 first maps x through
-    Linear(., embed) + ReLU before it meets z (the authors': 64).
+    entering once beside a positional encoding that dwarfs it. `freqs=0` feeds x itself (the
+    authors' field). `embed` > 0 first maps x through Linear(., embed) + ReLU before it meets z
+    (the authors': 64).
     """
 
-    def __init__(self, latent: int, cfg: MlpConfig) -> None:
+    def __init__(self, latent: int, cfg: DecoderConfig) -> None:
         super().__init__()
         if cfg.condition not in CONDITIONS:
             raise ValueError(f"unknown condition {cfg.condition!r}; valid: {', '.join(CONDITIONS)}")
@@ -44,27 +31,20 @@ class MlpField(nn.Module):
         d_x = 3 * (1 + 2 * cfg.freqs)
         self.embed = nn.Sequential(nn.Linear(d_x, embed), nn.ReLU()) if embed else nn.Identity()
         self.inp = nn.Linear(embed or d_x, width)
-        self.every, self.film = cfg.condition in ("every", "film"), cfg.condition == "film"
-        per_layer = 2 if self.film else 1  # film: a scale beside every shift
-        self.lat = nn.Linear(
-            latent, width * (cfg.depth * per_layer if self.every else 1), bias=False
-        )
+        self.every = cfg.condition == "every"
+        self.lat = nn.Linear(latent, width * (cfg.depth if self.every else 1), bias=False)
         self.hidden = nn.ModuleList(nn.Linear(width, width) for _ in range(cfg.depth - 1))
         self.out = FieldHead(width, cfg.sigma_bias, cfg.rgb_bias)
 
     def forward(self, x: Tensor, z: Tensor) -> tuple[Tensor, Tensor]:
         """x: [B, P, 3] normalised to [-1, 1], or [B, m, P, 3] per object (a posed field's);
         z: [B, m, k] -> sigma [B, m, P], rgb [B, m, P, 3]."""
-        zs = self.lat(z)[:, :, None].split(self.width, -1)
-        shifts, scales = (zs[0::2], zs[1::2]) if self.film else (zs, None)
+        shifts = self.lat(z)[:, :, None].split(self.width, -1)
         h = self.inp(self.embed(nerf.positional_encoding(x, self.freqs)))
-        h = h[:, None] if x.dim() == 3 else h
-        h = h * (1 + scales[0]) + shifts[0] if scales else h + shifts[0]
+        h = (h[:, None] if x.dim() == 3 else h) + shifts[0]
         for i, layer in enumerate(self.hidden):
             h = layer(torch.relu(h))
-            if scales:
-                h = h * (1 + scales[i + 1]) + shifts[i + 1]
-            elif self.every:
+            if self.every:
                 h = h + shifts[i + 1]
         return self.out.activate(self.out(torch.relu(h)))
 

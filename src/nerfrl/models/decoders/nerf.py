@@ -6,7 +6,7 @@ pixels (`sampling`), stratified samples and volume rendering (`models.nerf`), an
 
 from __future__ import annotations
 
-from typing import ClassVar, Protocol
+from typing import ClassVar
 
 import torch
 from torch import Tensor, nn
@@ -14,25 +14,11 @@ from torch import Tensor, nn
 from nerfrl.models import nerf
 from nerfrl.models.data import Batch
 from nerfrl.models.decoders.base import Decoder
-from nerfrl.models.decoders.mlp import MlpConfig, MlpField
+from nerfrl.models.decoders.config import NerfConfig
+from nerfrl.models.decoders.mlp import MlpField
 from nerfrl.models.decoders.posed import PosedField
-from nerfrl.models.decoders.sampling import PixelSampler, SamplingConfig
-from nerfrl.models.decoders.triplane import TriplaneConfig, TriplaneField
-
-
-class FieldConfig(MlpConfig, TriplaneConfig, Protocol):
-    """The pretrain Config fields that choose and shape the field (their docs live there)."""
-
-    field: str
-    pose: bool
-
-
-class NerfConfig(FieldConfig, SamplingConfig, Protocol):
-    """... and those that shape the decoder's rays and loss."""
-
-    samples: int
-    mask_weight: float
-
+from nerfrl.models.decoders.sampling import PixelSampler
+from nerfrl.models.decoders.triplane import TriplaneField
 
 FIELD_CLASSES: dict[str, type[nn.Module]] = {"mlp": MlpField, "triplane": TriplaneField}
 """names.FIELDS -> the field class, built as cls(latent, cfg)."""
@@ -102,12 +88,10 @@ class NerfDecoder(Decoder):
         share = sigma / total.clamp_min(1e-10)
         return colour, (share * weights).sum(-1).movedim(0, 1)
 
-    def sample_pixels(
-        self, masks: Tensor, cameras: Tensor, images: Tensor | None = None, rays: int = 0
-    ) -> Tensor:
+    def sample_pixels(self, masks: Tensor, cameras: Tensor, rays: int = 0) -> Tensor:
         """Training pixels of one view per scene (`sampling.PixelSampler` in this box):
-        masks [B, m, H, W]; cameras [B, 3, 4]; images [B, H, W, 3] -> indices [B, rays]."""
-        return self.sampler(masks, cameras, self.lo, self.hi, images, rays)
+        masks [B, m, H, W]; cameras [B, 3, 4] -> indices [B, rays]."""
+        return self.sampler(masks, cameras, self.lo, self.hi, rays)
 
     def loss(self, encoder: nn.Module, batch: Batch) -> tuple[Tensor, dict[str, float]]:
         """||I^i o M_tot - D(z, K^i)||^2 on sampled rays of one random input view per scene
@@ -119,7 +103,7 @@ class NerfDecoder(Decoder):
         cams = batch.cameras[scene, view]
         target = batch.target[scene, view].reshape(b, h * w, 3)
         masks = batch.masks[scene, view]  # [B, m, H, W]
-        idx = self.sample_pixels(masks, cams, batch.images[scene, view])
+        idx = self.sample_pixels(masks, cams)
         pix = nerf.pixel_centres(h, w, z.device)[idx]  # [B, R, 2]
         origins, dirs = nerf.camera_rays(cams, pix)
         colour, alpha = self.render_rays(z, origins, dirs, perturb=True)

@@ -28,13 +28,12 @@ class PosedField(nn.Module):
     then f(A^-1 R^T (x_iso - t), z) per object. x_iso is x in the box's frame scaled by its
     largest half-extent, so the rotation is rigid in the world even for a box that is not a cube;
     A (the box's half-extents over the largest) stretches the object's frame back to [-1, 1] on
-    every axis, so at the identity pose a tri-plane reads its whole grid, not the middle part.
-    stretch=False leaves A out: the frame of older posed artifacts, which their loader sets."""
+    every axis, so at the identity pose a tri-plane reads its whole grid, not the middle part
+    (older artifacts' frames lack A: `models.legacy.UnstretchedPosedField`)."""
 
-    def __init__(self, inner: nn.Module, latent: int, aspect: Tensor, stretch: bool = True) -> None:
+    def __init__(self, inner: nn.Module, latent: int, aspect: Tensor) -> None:
         super().__init__()
         self.inner = inner
-        self.stretch = stretch
         self.head = nn.Linear(latent, 9)
         with torch.no_grad():
             self.head.weight.mul_(0.1)
@@ -51,4 +50,8 @@ class PosedField(nn.Module):
         t, rot = self.pose(z)
         iso = (x * self.aspect)[:, None]  # [B, 1, P, 3]
         local = torch.einsum("bmpi,bmij->bmpj", iso - t[:, :, None], rot)  # R^T (x - t)
-        return self.inner(local / self.aspect if self.stretch else local, z)
+        return self.inner(self.stretch(local), z)
+
+    def stretch(self, local: Tensor) -> Tensor:
+        """A^-1: the object's frame stretched back to [-1, 1] on every axis of the box."""
+        return local / self.aspect

@@ -5,61 +5,19 @@ Training rays come from the loss region, the union mask dilated by `dilate` pixe
 workspace box. How the region's rays are spread (`balance`):
 - "pixels": by area (the paper's);
 - "objects": every object's own mask (grown by one pixel) and the region as a whole get an equal
-  share, so a 15-pixel end-effector is supervised as often as a door;
-- "edges": "objects" plus a share on the target's colour edges (silhouettes, a handle's border);
-- "colours": "objects" with half of each object's share by inverse colour frequency (a handle in
-  its own colour as often as the door around it).
+  share, so a 15-pixel end-effector is supervised as often as a door.
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Protocol
 
 import torch
 from torch import Tensor
-from torch.nn import functional as F
 
 from nerfrl.models import nerf
+from nerfrl.models.decoders.config import SamplingConfig
 from nerfrl.names import BALANCES
-
-
-class SamplingConfig(Protocol):
-    """The pretrain Config fields that place the training rays (their docs live there)."""
-
-    rays: int
-    fg_fraction: float
-    dilate: int
-    balance: str
-
-
-def colour_balanced(images: Tensor, masks: Tensor, hit: Tensor, levels: int = 4) -> Tensor:
-    """Per object, a pixel density over its mask that gives every colour present (each channel
-    quantised to `levels`) an equal share: a small part in a colour of its own (the door's
-    handle) is drawn as often as the large part around it.
-
-    images [B, H, W, 3] in [0, 1]; masks [B, m, H, W]; hit [B, H*W] -> [B, m, H*W], rows sum to
-    1 (or 0 for an absent object)."""
-    q = (images.clamp(0, 1) * (levels - 0.001)).long().flatten(1, 2)  # [B, HW, 3]
-    code = (q[..., 0] * levels + q[..., 1]) * levels + q[..., 2]  # [B, HW]
-    own = masks.float().flatten(2) * hit[:, None]  # [B, m, HW]
-    bins = levels**3
-    counts = torch.zeros(*own.shape[:2], bins, device=own.device)
-    counts.scatter_add_(2, code[:, None].expand_as(own), own)
-    present = (counts > 0).float().sum(2, keepdim=True).clamp_min(1)
-    per_pixel = counts.gather(2, code[:, None].expand_as(own)).clamp_min(1e-6)
-    return own / per_pixel / present
-
-
-def edge_density(images: Tensor, masks: Tensor, hit: Tensor, step: float = 0.1) -> Tensor:
-    """A pixel density over the edges of the target I o M: pixels whose 3x3 neighbourhood's
-    colour spans more than `step` in some channel (silhouettes, a handle on its door).
-
-    images [B, H, W, 3]; masks [B, m, H, W]; hit [B, H*W] -> [B, H*W], rows sum to 1 or 0."""
-    target = (images * masks.amax(1)[..., None]).permute(0, 3, 1, 2)  # [B, 3, H, W]
-    span = F.max_pool2d(target, 3, 1, 1) + F.max_pool2d(-target, 3, 1, 1)
-    edges = (span.amax(1) > step).float().flatten(1) * hit
-    return edges / edges.sum(1, keepdim=True).clamp_min(1)
 
 
 @dataclass(frozen=True)
@@ -81,14 +39,11 @@ class PixelSampler:
         """The sampler a pretrain Config describes."""
         return cls(cfg.rays, cfg.fg_fraction, cfg.dilate, cfg.balance)
 
-    def region(
-        self, masks: Tensor, hit: Tensor, images: Tensor | None = None
-    ) -> tuple[Tensor, Tensor]:
+    def region(self, masks: Tensor, hit: Tensor) -> tuple[Tensor, Tensor]:
         """The loss region and the density its rays are drawn from.
 
-        masks [B, m, H, W]; hit [B, H*W] (the pixel's ray crosses the box); images
-        [B, H, W, 3], which "edges" and "colours" read (without them they draw as "objects")
-        -> region [B, H*W] in {0, 1}, density [B, H*W] (rows sum to 1, or 0 without a region).
+        masks [B, m, H, W]; hit [B, H*W] (the pixel's ray crosses the box) -> region [B, H*W]
+        in {0, 1}, density [B, H*W] (rows sum to 1, or 0 without a region).
         """
         region = nerf.grow(masks.float(), self.dilate).flatten(2).amax(1) * hit
         density = region / region.sum(1, keepdim=True).clamp_min(1)
@@ -96,30 +51,20 @@ class PixelSampler:
             return region, density
         own = nerf.grow(masks.float(), 1).flatten(2) * hit[:, None]
         own = own / own.sum(2, keepdim=True).clamp_min(1)
-        if self.balance == "colours" and images is not None:
-            own = 0.5 * own + 0.5 * colour_balanced(images, masks, hit)
         shares = torch.cat([own, density[:, None]], 1)
-        if self.balance == "edges" and images is not None:
-            shares = torch.cat([shares, edge_density(images, masks, hit)[:, None]], 1)
         present = (shares.sum(2) > 0).float().sum(1, keepdim=True).clamp_min(1)
         return region, shares.sum(1) / present
 
     def __call__(
-        self,
-        masks: Tensor,
-        cameras: Tensor,
-        lo: Tensor,
-        hi: Tensor,
-        images: Tensor | None = None,
-        rays: int = 0,
+        self, masks: Tensor, cameras: Tensor, lo: Tensor, hi: Tensor, rays: int = 0
     ) -> Tensor:
-        """masks [B, m, H, W]; cameras [B, 3, 4]; the box lo, hi [3]; images [B, H, W, 3] or
-        None; rays: per row (0: `self.rays`) -> pixel indices [B, rays] (row-major H x W)."""
+        """masks [B, m, H, W]; cameras [B, 3, 4]; the box lo, hi [3]; rays: per row (0:
+        `self.rays`) -> pixel indices [B, rays] (row-major H x W)."""
         h, w = masks.shape[-2:]
         pix = nerf.pixel_centres(h, w, masks.device)
         o, d = nerf.camera_rays(cameras, pix.expand(masks.shape[0], -1, 2))
         hit = nerf.ray_box(o, d, lo, hi)[2].float()
-        fg, fg_density = self.region(masks, hit, images)
+        fg, fg_density = self.region(masks, hit)
         bg = (1.0 - fg) * hit
         n_fg, n_bg = fg.sum(1, keepdim=True), bg.sum(1, keepdim=True)
         f = torch.where(n_bg > 0, torch.full_like(n_fg, self.fg_fraction), torch.ones_like(n_fg))

@@ -10,24 +10,12 @@ end-effector, the door sliding) moves features instead of re-fitting the whole n
 
 from __future__ import annotations
 
-from typing import Protocol
-
 import torch
 from torch import Tensor, nn
 from torch.nn import functional as F
 
+from nerfrl.models.decoders.config import DecoderConfig
 from nerfrl.models.decoders.head import FieldHead
-
-
-class TriplaneConfig(Protocol):
-    """The pretrain Config fields that shape this field (their docs live there)."""
-
-    plane_res: int
-    plane_channels: int
-    width: int
-    sigma_bias: float
-    rgb_bias: float
-
 
 # The plane pairs, as indices into normalised (x, y, z): xy, xz, yz.
 PAIRS = ((0, 1), (0, 2), (1, 2))
@@ -38,7 +26,7 @@ class TriplaneField(nn.Module):
     channels, then (upsample x2, conv 3x3, ReLU) until `plane_res`, then a 1x1 conv to three
     planes of `plane_channels`. The MLP is plane_channels -> width -> width -> 4."""
 
-    def __init__(self, latent: int, cfg: TriplaneConfig) -> None:
+    def __init__(self, latent: int, cfg: DecoderConfig) -> None:
         super().__init__()
         res, c = cfg.plane_res, cfg.plane_channels  # res: a power of two >= 4
         self.c = c

@@ -6,7 +6,6 @@ import torch
 from torch import Tensor, nn
 from torch.nn import functional as F
 
-from nerfrl.models import nerf
 from nerfrl.models.encoders.convnet import ConvNet
 from nerfrl.models.encoders.resnet import ResNet18
 from nerfrl.names import MERGES
@@ -40,31 +39,6 @@ def select_masks(masks: Tensor, compositional: bool, use_masks: bool) -> Tensor:
     return masks if compositional else masks.amax(2, keepdim=True)
 
 
-def pixel_rays(cameras: Tensor, res: tuple[int, int]) -> Tensor:
-    """Every pixel's world ray in Plücker coordinates (direction d, moment o x d): a pixel's place
-    in the scene, not only in its image, for the CNN to read beside its colour.
-
-    cameras: [B, V, 3, 4] -> [B, V, 6, H, W]."""
-    h, w = res
-    b, v = cameras.shape[:2]
-    pix = nerf.pixel_centres(h, w, cameras.device).expand(b * v, -1, 2)
-    origins, dirs = nerf.camera_rays(cameras.reshape(b * v, 3, 4).float(), pix)
-    rays = torch.cat([dirs, torch.linalg.cross(origins, dirs)], -1)  # [B V, HW, 6]
-    return rays.reshape(b, v, h, w, 6).permute(0, 1, 4, 2, 3)
-
-
-def spatial_softargmax(logits: Tensor) -> Tensor:
-    """Each channel's expected image position under its softmax over the map (a deep spatial
-    autoencoder's keypoints, Finn et al. 2016): sub-cell positions a flattened map only implies.
-
-    logits [N, K, h, w] -> [N, 2K]: x then y, each in [-1, 1]."""
-    n, k, h, w = logits.shape
-    p = logits.flatten(2).softmax(-1).reshape(n, k, h, w)
-    xs = torch.linspace(-1.0, 1.0, w, device=logits.device, dtype=p.dtype)
-    ys = torch.linspace(-1.0, 1.0, h, device=logits.device, dtype=p.dtype)
-    return torch.cat([(p.sum(2) * xs).sum(-1), (p.sum(3) * ys).sum(-1)], 1)
-
-
 def mlp(sizes: list[int]) -> nn.Sequential:
     """Linear layers with ReLU between them (none after the last)."""
     layers: list[nn.Module] = []
@@ -82,18 +56,16 @@ class ImageEncoder(nn.Module):
     resolution). `cnn`: resnet18 (the paper's) or convnet (four strided convolutions, the `cpu`
     preset's, `cnn_width` channels in its first layer). pool="mean" averages the CNN's last map
     over space; "flatten" (the authors') keeps it, so where an object sits in the image survives
-    into the feature. BatchNorm by default for
-    the ResNet: with GroupNorm the NeRF loss drove its last stages to a constant across scenes.
-    merge="mean" averages the per-view features (the paper's eq. 6); "concat" joins them in view
-    order (`n_views` of them) before h_MLP. Why: the features say where an object sits in each
-    image, and for cameras around the scene the same world move goes left in one view and right
-    in the opposite one, so their mean cancels it (see docs/representation.md); the camera
-    matrix beside the features could undo that only once g_MLP learns to multiply by it.
+    into the feature. BatchNorm by default for the ResNet: with GroupNorm the NeRF loss drove its
+    last stages to a constant across scenes. merge="mean" averages the per-view features (the
+    paper's eq. 6); "concat" joins them in view order (`n_views` of them) before h_MLP. Why: the
+    features say where an object sits in each image, and for cameras around the scene the same
+    world move goes left in one view and right in the opposite one, so their mean cancels it
+    (see docs/representation.md); the camera matrix beside the features could undo that only
+    once g_MLP learns to multiply by it.
 
-    `ray_inputs` and `keypoints` rebuild the encoders of older artifacts (pretrain no longer
-    offers them: they bought nothing): every masked pixel also carries its world ray
-    (`pixel_rays`, six more input channels), and a 1x1 convolution on the CNN's stride-4 map
-    gives `keypoints` spatial-softmax keypoints per view (`spatial_softargmax`).
+    `cnn_input` and `features` are the steps an older encoder changes
+    (`models.legacy.OlderImageEncoder`).
     """
 
     def __init__(
@@ -109,8 +81,6 @@ class ImageEncoder(nn.Module):
         norm: str = "batch",
         cnn: str = "resnet18",
         pool: str = "mean",
-        ray_inputs: bool = False,
-        keypoints: int = 0,
         merge: str = "mean",
         n_views: int = 1,
         cnn_width: int = 32,
@@ -129,17 +99,15 @@ class ImageEncoder(nn.Module):
         self.views = None if views is None else tuple(int(v) for v in views)
         self.m_lat = objects if compositional else 1
         self.k = latent if compositional else latent * objects
-        self.pool, self.ray_inputs, self.merge = pool, ray_inputs, merge
+        self.pool, self.merge = pool, merge
         self.n_views = n_views if merge == "concat" else 1
-        c_in = 9 if ray_inputs else 3
         if cnn == "resnet18":
-            self.cnn: nn.Module = ResNet18(norm=norm, pool="none", in_channels=c_in)
+            self.cnn: nn.Module = ResNet18(norm=norm, pool="none")
         else:
-            self.cnn = ConvNet(norm=norm, in_channels=c_in, width=cnn_width)
+            self.cnn = ConvNet(norm=norm, width=cnn_width)
         c, mh, mw = self.cnn.map_size(*self.size)
         feat = c if pool == "mean" else c * mh * mw
-        self.kp = nn.Conv2d(self.cnn.early_channels, keypoints, 1) if keypoints else None
-        self.g = mlp([feat + 2 * keypoints + 12, hidden, hidden])
+        self.g = mlp([feat + 12, hidden, hidden])
         self.h = mlp([hidden * self.n_views, hidden, self.k])
 
     def forward(self, images: Tensor, masks: Tensor, cameras: Tensor) -> Tensor:
@@ -150,18 +118,10 @@ class ImageEncoder(nn.Module):
             images, masks, cameras = (x[:, list(self.views)] for x in (images, masks, cameras))
         m = select_masks(masks, self.compositional, self.use_masks)
         b, v, mm, h, w = m.shape
-        x = (images[:, :, None] * m[..., None]).reshape(b * v * mm, h, w, 3).permute(0, 3, 1, 2)
-        x = x - 0.5
-        if self.ray_inputs:
-            rays = pixel_rays(cameras, self.res)[:, :, None] * m[:, :, :, None]
-            x = torch.cat([x, rays.reshape(b * v * mm, 6, h, w)], 1)
+        x = self.cnn_input(images, m, cameras)
         if (h, w) != self.size:
             x = F.interpolate(x, size=self.size, mode="area")
-        early, fmap = self.cnn.stages(x.contiguous())
-        feats = fmap.mean((2, 3)) if self.pool == "mean" else fmap.flatten(1)
-        if self.kp is not None:
-            feats = torch.cat([feats, spatial_softargmax(self.kp(early).float())], 1)
-        feats = feats.reshape(b, v, mm, -1)
+        feats = self.features(x.contiguous()).reshape(b, v, mm, -1)
         cams = normalise_cameras(cameras, self.res)[:, :, None].expand(b, v, mm, 12)
         per_view = self.g(torch.cat([feats, cams], -1))  # [B, V, m', hidden]
         if self.merge == "mean":
@@ -169,3 +129,15 @@ class ImageEncoder(nn.Module):
         if v != self.n_views:
             raise ValueError(f"a concat encoder of {self.n_views} views got {v}")
         return self.h(per_view.transpose(1, 2).flatten(2))
+
+    def cnn_input(self, images: Tensor, masks: Tensor, cameras: Tensor) -> Tensor:
+        """Each masked view, centred on 0: images [B, V, H, W, 3]; masks [B, V, m', H, W];
+        cameras [B, V, 3, 4] (unused here) -> [B * V * m', 3, H, W]."""
+        b, v, mm, h, w = masks.shape
+        x = (images[:, :, None] * masks[..., None]).reshape(b * v * mm, h, w, 3)
+        return x.permute(0, 3, 1, 2) - 0.5
+
+    def features(self, x: Tensor) -> Tensor:
+        """CNN inputs [N, C, h, w] -> features [N, F]: the CNN's last map pooled or flattened."""
+        fmap = self.cnn(x)
+        return fmap.mean((2, 3)) if self.pool == "mean" else fmap.flatten(1)

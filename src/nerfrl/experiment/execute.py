@@ -1,0 +1,214 @@
+"""Running a plan: every node the store lacks, parents before children, in worker processes
+(each pinned to a core of its own with `pin`), or as Ray tasks."""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+import time
+from collections.abc import Callable
+from concurrent.futures import FIRST_COMPLETED, Future, ThreadPoolExecutor, wait
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from nerfrl import stages
+from nerfrl.experiment.plan import Node, Plan
+from nerfrl.stages import ConfigError, split_params
+from nerfrl.store import Store
+
+STATUS_SECONDS = 20.0
+"""How often the running jobs' last lines are reported (a log never goes a minute without)."""
+
+
+def run_node(
+    store_root: str,
+    stage: str,
+    params: dict[str, Any],
+    runtime: dict[str, Any],
+    input_ids: dict[str, str],
+) -> str:
+    """Build one node from plain data (so a worker process or a Ray task can run it)."""
+    store = Store(Path(store_root))
+    s = stages.load(stage)
+    cfg = s.config(**params, **runtime)
+    inputs = {slot: store.get(id) for slot, id in input_ids.items()}
+    return s.run(store, cfg, inputs).artifact.id
+
+
+def _payload(node: Node, store: Store) -> tuple[str, str, dict, dict, dict]:
+    params, runtime = split_params(node.cfg)
+    return str(store.root), node.stage, params, runtime, {s: n.id for s, n in node.inputs.items()}
+
+
+@dataclass
+class Job:
+    """A node running in a worker process: when it started, the last line it printed, and
+    the core it is pinned to (None: not pinned)."""
+
+    node: Node
+    core: int | None = None
+    started: float = field(default_factory=time.monotonic)
+    last: str = ""
+
+    @property
+    def minutes(self) -> float:
+        return (time.monotonic() - self.started) / 60
+
+
+def _run_subprocess(
+    job: Job, store_root: str, stage: str, params: dict, runtime: dict, inputs: dict
+) -> str:
+    """One node in a fresh interpreter (stages may start pools of their own); its stderr lines
+    (progress, reports) are kept in `job.last` for the plan's status lines. A pinned job and
+    the processes it starts run on its core alone, with one torch thread."""
+    payload = json.dumps([store_root, stage, params, runtime, inputs])
+    env, preexec = None, None
+    if job.core is not None:
+        core = job.core
+        env = {**os.environ, "OMP_NUM_THREADS": "1"}
+
+        def preexec() -> None:
+            os.sched_setaffinity(0, {core})
+
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "nerfrl.experiment", payload],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+        env=env,
+        preexec_fn=preexec,
+    )
+    assert proc.stderr is not None and proc.stdout is not None
+    for line in proc.stderr:
+        if line.strip():
+            job.last = line.strip()
+    stdout = proc.stdout.read()
+    if proc.wait() != 0:
+        raise RuntimeError(f"{stage} {job.node.label} failed: {job.last or '(no output)'}")
+    return stdout.strip().splitlines()[-1]
+
+
+StatusFn = Callable[[list[Job]], None]
+DoneFn = Callable[[Node, bool], None]
+
+
+def cores_for(jobs: int) -> list[int]:
+    """The cores `jobs` pinned jobs take: this process's first `jobs` allowed cores."""
+    allowed = sorted(os.sched_getaffinity(0))
+    if jobs > len(allowed):
+        raise ConfigError(
+            f"--pin with --jobs {jobs}: this process may use {len(allowed)} cores "
+            f"({', '.join(map(str, allowed))}); valid: --jobs 1 to {len(allowed)}"
+        )
+    return allowed[:jobs]
+
+
+def execute(
+    plan: Plan,
+    store: Store,
+    jobs: int = 1,
+    executor: str = "local",
+    address: str | None = None,
+    on_done: DoneFn | None = None,
+    on_status: StatusFn | None = None,
+    pin: bool = False,
+) -> None:
+    """Run every node the store lacks, parents before children. With jobs > 1, `on_status`
+    gets the running jobs every STATUS_SECONDS and whenever one starts or ends; with `pin`,
+    each job runs on a core of its own (a benchmark's lanes: no two runs share a core)."""
+    todo = [n for n in plan.nodes if store.find(n.stage, n.id) is None]
+    for n in plan.nodes:
+        if n not in todo and on_done:
+            on_done(n, True)
+    if executor == "ray":
+        _execute_ray(todo, store, address, on_done)
+    elif executor == "local":
+        cores = cores_for(jobs) if pin else None
+        _execute_local(todo, store, jobs, on_done, on_status, cores)
+    else:
+        raise ConfigError(f"unknown executor {executor!r}; valid: local, ray")
+
+
+def _execute_local(
+    todo: list[Node],
+    store: Store,
+    jobs: int,
+    on_done: DoneFn | None,
+    on_status: StatusFn | None = None,
+    cores: list[int] | None = None,
+) -> None:
+    if jobs <= 1 and cores is None:
+        for n in todo:
+            run_node(*_payload(n, store))
+            if on_done:
+                on_done(n, False)
+        return
+    pending = {n.id: n for n in todo}
+    running: dict[Future[str], Job] = {}
+    free = list(cores) if cores is not None else []
+    with ThreadPoolExecutor(max_workers=jobs) as pool:
+        while pending or running:
+            busy = {j.node.id for j in running.values()}
+            ready = [
+                n
+                for n in pending.values()
+                if all(p.id not in pending and p.id not in busy for p in n.inputs.values())
+            ]
+            for n in ready[: jobs - len(running)]:
+                del pending[n.id]
+                job = Job(n, free.pop(0) if cores is not None else None)
+                running[pool.submit(_run_subprocess, job, *_payload(n, store))] = job
+            if not running:
+                raise RuntimeError("plan has a cycle")  # cannot happen: nodes are topological
+            if on_status:
+                on_status(list(running.values()))
+            finished, _ = wait(running, timeout=STATUS_SECONDS, return_when=FIRST_COMPLETED)
+            for fut in finished:
+                job = running.pop(fut)
+                if job.core is not None:
+                    free.append(job.core)
+                fut.result()
+                if on_done:
+                    on_done(job.node, False)
+
+
+def _execute_ray(
+    todo: list[Node],
+    store: Store,
+    address: str | None,
+    on_done: DoneFn | None,
+) -> None:
+    """Each node is a Ray task; Ray orders them through the object refs of their inputs."""
+    try:
+        import ray
+    except ImportError as e:
+        raise ConfigError("--executor ray needs Ray: pip install -e '.[ray]'") from e
+    if not ray.is_initialized():
+        ray.init(address=address, ignore_reinit_error=True, log_to_driver=False)
+    task = ray.remote(num_cpus=1)(_ray_node)
+    refs: dict[str, Any] = {}
+    for n in todo:
+        deps = [refs[p.id] for p in n.inputs.values() if p.id in refs]
+        refs[n.id] = task.remote(_payload(n, store), *deps)
+    by_ref = {refs[n.id]: n for n in todo}
+    remaining = list(by_ref)
+    while remaining:
+        done, remaining = ray.wait(remaining, num_returns=1)
+        ray.get(done[0])
+        if on_done:
+            on_done(by_ref[done[0]], False)
+
+
+def _ray_node(payload: tuple, *deps: str) -> str:
+    """A Ray task body; ``deps`` are the parents' results, passed only to order the tasks."""
+    return run_node(*payload)
+
+
+def main(argv: list[str]) -> int:
+    """The worker process's entry (`python -m nerfrl.experiment PAYLOAD`)."""
+    store_root, stage, params, runtime, inputs = json.loads(argv[0])
+    print(run_node(store_root, stage, params, runtime, inputs))
+    return 0

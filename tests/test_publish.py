@@ -1,0 +1,133 @@
+"""Publishing a study: curve files of gone stores pooled with this store's runs into the same
+tables the older scripts wrote, and the data files of the representation, mask-perturbation
+and shape-split tables."""
+
+from __future__ import annotations
+
+import io
+from contextlib import redirect_stderr, redirect_stdout
+from pathlib import Path
+
+import pytest
+
+from nerfrl.cli import main
+from nerfrl.experiment import tables
+from nerfrl.experiment.plan import expand
+from nerfrl.experiment.spec import Experiment
+
+FIXTURES = Path(__file__).parent / "fixtures" / "curves"
+MUG = {
+    "name": "mug-fixture",
+    "preset": "cpu",
+    "envs": ["mug"],
+    "methods": ["conv-c", "keypoints"],
+    "seeds": [0, 1, 2, 3],
+    "compare": {"at_steps": [61440, 122880]},
+}
+
+
+def _file(tmp_path: Path, raw: dict, curves: str) -> Path:
+    lines = [f"{k} = {v!r}".replace("'", '"') for k, v in raw.items() if not isinstance(v, dict)]
+    lines += ["[compare]", f"at_steps = {raw['compare']['at_steps']}", "[publish]"]
+    lines += [f'out = "{tmp_path / "out"}"', f'curves = ["{curves}"]']
+    path = tmp_path / "study.toml"
+    path.write_text("\n".join(lines) + "\n")
+    return path
+
+
+def test_publish_rebuilds_the_table_the_old_scripts_wrote_from_curve_files(tmp_path: Path) -> None:
+    """Rows of the mug study's committed curve files; summary-0415c38.md is what the study
+    scripts of commit 0415c38 (pool_runs.py) wrote from the same files."""
+    path = _file(tmp_path, MUG, str(FIXTURES / "mug-*.csv"))
+    store = tmp_path / "store"
+    store.mkdir()
+    o, e = io.StringIO(), io.StringIO()
+    with redirect_stdout(o), redirect_stderr(e):
+        assert main(["--store", str(store), "publish", str(path)]) == 0
+    out = tmp_path / "out"
+    assert (out / "summary.md").read_text() == (FIXTURES / "summary-0415c38.md").read_text()
+    table = (out / "table.md").read_text().splitlines()
+    assert table[2].startswith("| Conv. Autoencoder, c, width 8 | 4 | - | - | 0.20 [0.00, 0.27]")
+    assert (out / "curves_mug.png").stat().st_size > 0
+    assert not (out / "runs").exists()  # the store holds no compare of the plan: no curve file
+    # publishing again is a fixed point
+    before = {p.name: p.read_bytes() for p in out.glob("*.md")}
+    with redirect_stdout(o), redirect_stderr(e):
+        assert main(["--store", str(store), "publish", str(path)]) == 0
+    assert {p.name: p.read_bytes() for p in out.glob("*.md")} == before
+
+
+def test_publish_with_nothing_to_pool_is_one_clear_error(tmp_path: Path) -> None:
+    path = _file(tmp_path, MUG, str(tmp_path / "none-*.csv"))
+    store = tmp_path / "store"
+    store.mkdir()
+    e = io.StringIO()
+    with redirect_stdout(io.StringIO()), redirect_stderr(e):
+        assert main(["--store", str(store), "publish", str(path)]) == 2
+    assert "nothing to publish" in e.getvalue() and "Traceback" not in e.getvalue()
+
+
+def test_pooled_data_files_keep_earlier_rows_and_replace_measured_ones(tmp_path: Path) -> None:
+    path = tmp_path / "mask-perturbation.csv"
+    old = [
+        {"method": "A", "seed": 0, "level": "none", "success": 0.5, "ppo": "", "eval": ""},
+        {"method": "A", "seed": 1, "level": "none", "success": 1.0, "ppo": "", "eval": ""},
+    ]
+    tables.write_csv(path, old, tables.MASKS)
+    new = [{"method": "A", "seed": 1, "level": "none", "success": 0.0, "ppo": "p", "eval": "e"}]
+    rows = tables.pooled(path, new, tables.MASKS, ("method", "seed", "level"))
+    assert [(r["seed"], r["success"], r["ppo"]) for r in rows] == [
+        ("0", "0.5", ""),
+        ("1", "0.0", "p"),
+    ]
+    assert tables.read_csv(path, tables.MASKS) == rows
+    assert tables.mask_md(rows).splitlines()[2] == "| A | 0 1 | 0.25 (0.50, 0.00) | – | – |"
+    with pytest.raises(ValueError, match="columns"):
+        tables.read_csv(path, tables.SPLITS)
+
+
+def test_shape_split_table_gives_each_split_and_the_drop(tmp_path: Path) -> None:
+    rows = [
+        {"method": "M", "seed": str(s), "shapes": split, "success": str(v)}
+        for s, (a, b) in enumerate([(1.0, 0.5), (0.9, 0.6), (0.8, 0.2)])
+        for split, v in (("train", a), ("test", b))
+    ]
+    line = tables.splits_md(rows, resamples=200).splitlines()[2]
+    cells = [c.strip() for c in line.strip("|").split("|")]
+    assert cells[:2] == ["M", "0 1 2"]
+    assert cells[2].startswith("0.90 [") and cells[3].startswith("0.43 [")  # IQM of 3 = mean
+    assert cells[4].startswith("0.47 [")  # drops 0.5, 0.3, 0.6
+
+
+def test_the_published_studies_name_their_data_files() -> None:
+    """Each cpu study publishes where its committed curve files are, and they exist."""
+    root = Path(__file__).resolve().parents[1]
+    for name in ("cpu-door", "cpu-mug", "cpu-push"):
+        exp = Experiment.load(root / "experiments" / f"{name}.toml")
+        assert exp.publish_out and exp.curves
+        out = root / exp.publish_out
+        assert list((out / "runs").glob("*.csv")) and (out / "representation.csv").exists()
+        assert expand(exp).compares
+
+
+def test_representation_rows_render_and_join_the_summary(tmp_path: Path) -> None:
+    row = dict.fromkeys(tables.REPRESENTATION, "")
+    row |= {
+        "encoder": "NeRF-RL comp.+image",
+        "steps": "3000",
+        "psnr": "22.3 (18.1)",
+        "gain": "+4.2",
+        "probes": "0.70 / 0.54 / 0.73",
+    }
+    md = tables.representation_md([row])
+    assert md.startswith(tables.REPRESENTATION_HEADER)
+    assert "| NeRF-RL comp.+image | 3000 |  |  | 22.3 (18.1) | +4.2 |" in md
+    summary = tmp_path / "summary.csv"
+    summary.write_text(
+        "env,method,seeds,auc,iqm_100,iqm_100_low,iqm_100_high\n"
+        "door,NeRF-RL comp.+image (standardised),0 1,0.5,0.9,0.8,1.0\n"
+        "door,Keypoints,0 1,0.25,nan,nan,nan\n"
+    )
+    lines = tables.joined_md(summary, [row], [100]).splitlines()
+    assert lines[2] == "| NeRF-RL comp.+image | 2 | +4.2 dB | 0.70 | 0.90 [0.80, 1.00] | 0.50 |"
+    assert lines[3] == "| Keypoints | 2 | - | - | - | 0.25 |"
