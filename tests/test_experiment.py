@@ -15,7 +15,7 @@ from pathlib import Path
 import pytest
 
 from nerfrl.cli import main
-from nerfrl.experiment import Experiment, expand
+from nerfrl.experiment import Experiment, Job, expand
 from nerfrl.names import METHODS
 from nerfrl.stages import ConfigError
 from nerfrl.store import Store
@@ -333,3 +333,14 @@ def test_eval_shapes_is_checked() -> None:
         Experiment.from_dict({**base, "eval_shapes": ["train", "train"]})
     with pytest.raises(ConfigError, match="single-shape"):
         expand(Experiment.from_dict({**base, "methods": ["pose"], "eval_shapes": ["test"]}))
+
+
+def test_a_job_keeps_its_results_and_says_how_far_along_it_is() -> None:
+    plan = expand(Experiment.from_dict(STATE_ONLY))
+    job = Job(plan.nodes[0])
+    job.started -= 120  # two minutes in
+    for line in ["ppo: step 0/128, 0.0 min: success 0.00, return 0.00", "ppo: 32/128 (25%), 3 s"]:
+        job.see(line)
+    assert job.results == ["ppo: step 0/128, 0.0 min: success 0.00, return 0.00"]
+    assert job.last == "ppo: 32/128 (25%), 3 s"
+    assert job.status().startswith("2.0 min, 25%, ~6 min left")

@@ -466,6 +466,8 @@ def _execute(
         task = bar.add_task(plan.experiment.name, total=len(plan.nodes))
         shown: dict[str, Any] = {}
         last_log = [0.0]
+        printed: dict[str, int] = {}  # job -> result lines printed
+        said: dict[str, str] = {}  # job -> its last line printed
 
         def on_done(node: experiment.Node, reused: bool) -> None:
             bar.update(task, advance=1, description=f"{node.stage} {node.label}")
@@ -484,13 +486,22 @@ def _execute(
                 if job.node.id not in shown:
                     shown[job.node.id] = bar.add_task(text, total=None)
                 bar.update(shown[job.node.id], description=text)
+            if not bar.plain:
+                return
             now = time.monotonic()
-            if bar.plain and now - last_log[0] >= experiment.STATUS_SECONDS - 1:
-                last_log[0] = now
+            for job in running:  # each result line once, as it happens
+                for line in job.results[printed.get(job.node.id, 0) :]:
+                    bar.console.print(f"{job.node.label}: {line}", highlight=False, markup=False)
+                printed[job.node.id] = len(job.results)
+            if now - last_log[0] >= 60 - experiment.STATUS_SECONDS or any(
+                said.get(j.node.id) != j.last for j in running
+            ):
+                last_log[0] = now  # a changed line at once, the same one once a minute
                 for job in running:
+                    said[job.node.id] = job.last
                     bar.console.print(
-                        f"running {job.node.stage} {job.node.label} "
-                        f"({job.minutes:.1f} min): {job.last or 'starting'}",
+                        f"running {job.node.stage} {job.node.label} ({job.status()}): "
+                        f"{job.last or 'starting'}",
                         highlight=False,
                         markup=False,
                     )

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import json
 import os
+import re
 import subprocess
 import sys
 import time
@@ -43,19 +44,41 @@ def _payload(node: Node, store: Store) -> tuple[str, str, dict, dict, dict]:
     return str(store.root), node.stage, params, runtime, {s: n.id for s, n in node.inputs.items()}
 
 
+RESULT = re.compile(r"^(ppo: step \d+|report: step \d+)")
+"""Lines a stage prints as results (an evaluation's success, a representation report)."""
+DONE = re.compile(r"\((\d+)%\)")
+
+
 @dataclass
 class Job:
-    """A node running in a worker process: when it started, the last line it printed, and
-    the core it is pinned to (None: not pinned)."""
+    """A node running in a worker process: when it started, the last line it printed, the
+    result lines it printed so far, and the core it is pinned to (None: not pinned)."""
 
     node: Node
     core: int | None = None
     started: float = field(default_factory=time.monotonic)
     last: str = ""
+    results: list[str] = field(default_factory=list)
+    fraction: float = 0.0
+    """How far along it is, from its last progress line's percentage."""
 
     @property
     def minutes(self) -> float:
         return (time.monotonic() - self.started) / 60
+
+    def see(self, line: str) -> None:
+        self.last = line
+        if RESULT.match(line):
+            self.results.append(line)
+        if m := DONE.search(line):
+            self.fraction = int(m.group(1)) / 100
+
+    def status(self) -> str:
+        """Its elapsed minutes, how far along it is and the time left at that pace."""
+        if not 0 < self.fraction < 1:
+            return f"{self.minutes:.1f} min"
+        left = self.minutes * (1 - self.fraction) / self.fraction
+        return f"{self.minutes:.1f} min, {self.fraction:.0%}, ~{left:.0f} min left"
 
 
 def _run_subprocess(
@@ -84,7 +107,7 @@ def _run_subprocess(
     assert proc.stderr is not None and proc.stdout is not None
     for line in proc.stderr:
         if line.strip():
-            job.last = line.strip()
+            job.see(line.strip())
     stdout = proc.stdout.read()
     if proc.wait() != 0:
         raise RuntimeError(f"{stage} {job.node.label} failed: {job.last or '(no output)'}")
