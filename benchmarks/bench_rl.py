@@ -1,15 +1,15 @@
 """PPO throughput with each env's `cpu`-preset image encoder in the loop, against keypoint PPO
 doing the same environment work (render the views, send them through the pipes), one run.
 
-The row of the issue "PPO with an encoder at the speed of its environment": per env, steps/s of
-PPO on the frozen encoder's latents (encoded in the env workers, as `nerfrl ppo` runs it on a
-CPU) over steps/s of keypoint PPO with rendering at the same n_envs, both cores; floor 0.5. On
-door the encoder also runs the old way (one batched forward in the main process) to show what
-encoding in the workers buys. Encoders: nerfrl.models' image encoder built from the pretrain
-stage's `cpu` preset for the env, random weights, wrapped in FrozenEncoder exactly as a `freeze`
-output. SB3 default PPO except a shorter rollout (--n-steps, the same for all runs), evaluation
-time excluded; each input runs --repeats times, interleaved, and the medians are compared (one
-run's keypoint rate varied 318-408 steps/s on a quiet machine). Exits 1 when a floor is missed.
+The PPO row of `make bench` (docs/speed.md): per env, steps/s of PPO on the frozen encoder's
+latents (encoded in the env workers, as `nerfrl ppo` runs it on a CPU) over steps/s of keypoint
+PPO with rendering at the same n_envs, both cores; floor 0.5. On door the encoder also runs the
+old way (one batched forward in the main process) to show what encoding in the workers buys.
+Encoders: nerfrl.models' image encoder built from the pretrain stage's `cpu` preset for the env,
+random weights, wrapped in FrozenEncoder exactly as a `freeze` output. SB3 default PPO except a
+shorter rollout (--n-steps, the same for all runs), evaluation time excluded; each input runs
+--repeats times, interleaved, and the medians are compared (the keypoint rate alone moves
+between runs minutes apart on a quiet machine: docs/speed.md). Exits 1 when a floor is missed.
 
     python benchmarks/bench_rl.py [--envs door,push,mug] [--steps 4096] [--n-steps 256]
                                   [--n-envs 2] [--device cpu] [--cnn-width 32]

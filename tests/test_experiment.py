@@ -296,6 +296,8 @@ def test_every_malformed_experiment_value_is_one_line_exit_2(
 
 
 def test_dry_run_shows_each_nodes_config_and_where_each_value_came_from(tmp_path: Path) -> None:
+    from nerfrl import stages
+
     path = tmp_path / "e.toml"
     path.write_text(
         'envs = ["door"]\nmethods = ["comp+image"]\npreset = "cpu"\n'
@@ -307,7 +309,8 @@ def test_dry_run_shows_each_nodes_config_and_where_each_value_came_from(tmp_path
     text = " ".join(out.split())
     pretrain = text[text.index("pretrain ") : text.index("freeze ")]
     assert "lr = 0.002 # file [pretrain]" in pretrain
-    assert "steps = 3000 # preset cpu:door" in pretrain
+    steps = stages.load("pretrain").make_config("cpu", env="door").steps
+    assert f"steps = {steps} # preset cpu:door" in pretrain
     ppo = text[text.index(" ppo ") :]
     assert "steps = 4096 # file [ppo.comp+image]" in ppo
     assert "views = 4 # encoder's data" in ppo

@@ -22,7 +22,7 @@ from rich.tree import Tree
 from nerfrl import stages
 from nerfrl.errors import UserError, parse_res
 from nerfrl.flags import with_config_flags
-from nerfrl.stages import ConfigError, Stage
+from nerfrl.stages import DEFAULT_PRESET, ConfigError, Stage
 from nerfrl.store import Artifact, Store, StoreError, dir_size, open_store
 
 app = typer.Typer(
@@ -151,7 +151,7 @@ def collect(
     res: Annotated[
         str | None, typer.Option(help="Image side (64) or height x width (150x200).")
     ] = None,
-    preset: Annotated[str, typer.Option(help=PRESET_HELP.format(stage="collect"))] = "tiny",
+    preset: Annotated[str, typer.Option(help=PRESET_HELP.format(stage="collect"))] = DEFAULT_PRESET,
     as_json: JsonOpt = False,
     show_config: ShowOpt = False,
     **overrides: Any,
@@ -170,7 +170,7 @@ def pretrain(
     env: Annotated[str | None, typer.Option(help="Pick the newest dataset of this env.")] = None,
     preset: Annotated[
         str, typer.Option(help="Parameter preset: tiny (minutes), cpu (learns on a CPU) or paper.")
-    ] = "tiny",
+    ] = DEFAULT_PRESET,
     device: DeviceOpt = "auto",
     as_json: JsonOpt = False,
     show_config: ShowOpt = False,
@@ -202,7 +202,7 @@ def freeze(
         str | None,
         typer.Option(help="collect artifact (another seed) the per-object probes also score."),
     ] = None,
-    preset: Annotated[str, typer.Option(help=PRESET_HELP.format(stage="freeze"))] = "tiny",
+    preset: Annotated[str, typer.Option(help=PRESET_HELP.format(stage="freeze"))] = DEFAULT_PRESET,
     device: DeviceOpt = "auto",
     as_json: JsonOpt = False,
     show_config: ShowOpt = False,
@@ -222,7 +222,7 @@ def freeze(
 @with_config_flags(stage_config("render"), skip=("device",))
 def render(
     id: Annotated[str, typer.Argument(help="pretrain artifact id (a NeRF decoder).")],
-    preset: Annotated[str, typer.Option(help=PRESET_HELP.format(stage="render"))] = "tiny",
+    preset: Annotated[str, typer.Option(help=PRESET_HELP.format(stage="render"))] = DEFAULT_PRESET,
     device: DeviceOpt = "auto",
     as_json: JsonOpt = False,
     show_config: ShowOpt = False,
@@ -256,7 +256,7 @@ def ppo(
     ] = False,
     preset: Annotated[
         str, typer.Option(help="Parameter preset: tiny (minutes), cpu (300k steps) or paper.")
-    ] = "tiny",
+    ] = DEFAULT_PRESET,
     device: DeviceOpt = "auto",
     as_json: JsonOpt = False,
     show_config: ShowOpt = False,
@@ -316,7 +316,7 @@ def _frozen_encoder(
         _say(f"using {a.stage} {a.short} (newest{' for ' + env if env else ''}) as --encoder")
     if a.stage == "pretrain" and not dry:
         stage = stages.load("freeze")
-        frozen = stage.run(store, stage.make_config("tiny", device=device), {"pretrain": a})
+        frozen = stage.run(store, stage.make_config(DEFAULT_PRESET, device=device), {"pretrain": a})
         _say(f"froze pretrain {a.short} at its best checkpoint: freeze {frozen.artifact.short}")
         a = frozen.artifact
     return a
@@ -326,7 +326,7 @@ def _frozen_encoder(
 @with_config_flags(stage_config("eval"), skip=("device",))
 def eval_(
     policy: Annotated[str | None, typer.Option(help="ppo artifact id [default: newest].")] = None,
-    preset: Annotated[str, typer.Option(help=PRESET_HELP.format(stage="eval"))] = "tiny",
+    preset: Annotated[str, typer.Option(help=PRESET_HELP.format(stage="eval"))] = DEFAULT_PRESET,
     device: DeviceOpt = "auto",
     as_json: JsonOpt = False,
     show_config: ShowOpt = False,
@@ -347,7 +347,7 @@ def compare(
         list[str] | None, typer.Argument(help="ppo artifact ids [default: all].")
     ] = None,
     out_dir: Annotated[Path | None, typer.Option("--out", help="Also copy plots here.")] = None,
-    preset: Annotated[str, typer.Option(help=PRESET_HELP.format(stage="compare"))] = "tiny",
+    preset: Annotated[str, typer.Option(help=PRESET_HELP.format(stage="compare"))] = DEFAULT_PRESET,
     as_json: JsonOpt = False,
     show_config: ShowOpt = False,
     **overrides: Any,

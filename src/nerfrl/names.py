@@ -27,6 +27,36 @@ MERGES: tuple[str, ...] = ("mean", "concat")
 """How an image encoder joins its per-view features (models.encoders.image.ImageEncoder)."""
 BALANCES: tuple[str, ...] = ("pixels", "objects")
 """How a NeRF decoder draws its loss-region rays (models.decoders.sampling.PixelSampler)."""
+CNNS: tuple[str, ...] = ("resnet18", "convnet")
+"""An image encoder's backbone: == models.encoders.image.BACKBONES keys (a test holds them
+equal)."""
+POOLS: tuple[str, ...] = ("mean", "flatten")
+"""How an image encoder turns its CNN's map into a feature (models.encoders.image.ImageEncoder)."""
+NORMS: tuple[str, ...] = ("batch", "group", "none")
+"""An image encoder CNN's normalisation (models.build.validate checks it)."""
+MASK_PERTURBATIONS: tuple[str, ...] = ("none", "low", "high")
+"""The eval stage's mask perturbation levels: == nerfrl.rl.evaluate.PERTURBATIONS keys (a test
+holds them equal)."""
+
+UNTRAINED = ", untrained"
+"""Method-name suffix of an encoder frozen before its first step (pretrain epochs 0)."""
+STANDARDISED = " (standardised)"
+"""Method-name suffix of PPO runs on latents standardised by the dataset statistics (ppo
+normalize), so those runs never pool with the others; always the last suffix."""
+
+
+def variant_label(
+    base: str, untrained: bool = False, width: int | None = None, standardised: bool = False
+) -> str:
+    """A method's name as figures and tables give it: `base` (the paper's name), then
+    UNTRAINED, ", width N" for a convnet of another width than 32 (see other_width) and
+    STANDARDISED, in that order, each where it applies."""
+    return (
+        base
+        + (UNTRAINED if untrained else "")
+        + (f", width {width}" if width else "")
+        + (STANDARDISED if standardised else "")
+    )
 
 
 @dataclass(frozen=True)
@@ -51,7 +81,11 @@ METHODS: dict[str, Method] = {
     "curl": Method("CURL", (114, 61, 70), "image", "curl"),
     "multi-curl": Method("Multi-CURL", (96, 153, 45), "field", "multi-curl"),
     "untrained": Method(
-        "NeRF-RL comp.+image, untrained", (189, 158, 57), "image", "comp-nerf", untrained=True
+        variant_label("NeRF-RL comp.+image", untrained=True),
+        (189, 158, 57),
+        "image",
+        "comp-nerf",
+        untrained=True,
     ),
     "keypoints": Method("Keypoints", (243, 167, 18), state="keypoints"),
     "pose": Method("Pose", (148, 103, 189), state="pose"),

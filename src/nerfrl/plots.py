@@ -8,7 +8,7 @@ from pathlib import Path
 
 import numpy as np
 
-from nerfrl.names import METHODS
+from nerfrl.names import METHODS, STANDARDISED
 
 PAPER_COLOURS: dict[str, tuple[int, int, int]] = {
     m.label: m.colour for m in METHODS.values() if not m.untrained
@@ -40,7 +40,7 @@ def colours(methods: Sequence[str]) -> list[tuple[float, float, float]]:
     shortest name (", width 8" before ", untrained, width 8") takes that colour; every other
     label takes the next spare colour that no curve of the figure has, so no two curves share
     one while the spares last."""
-    names = [m.removesuffix(" (standardised)") for m in methods]
+    names = [m.removesuffix(STANDARDISED) for m in methods]
     paper = [PAPER_COLOURS.get(n) for n in names]
     for base, rgb in PAPER_COLOURS.items():
         variants = [i for i, n in enumerate(names) if n.startswith(base + ", ")]
@@ -63,7 +63,7 @@ def linestyle(method: str) -> str:
     paper's greens: comp.+image, Multi-CURL) stay apart."""
     if method.startswith("NeRF-RL"):
         return "-"
-    return ":" if method.removesuffix(" (standardised)") in _STATE_LABELS else "--"
+    return ":" if method.removesuffix(STANDARDISED) in _STATE_LABELS else "--"
 
 
 @dataclass(frozen=True)

@@ -224,6 +224,13 @@ def test_every_field_name_has_its_class() -> None:
     assert tuple(FIELD_CLASSES) == FIELDS
 
 
+def test_renderable_names_the_decoders_with_a_field() -> None:
+    from nerfrl.models.decoders import DECODERS
+    from nerfrl.names import RENDERABLE
+
+    assert RENDERABLE == tuple(k for k, d in DECODERS.items() if d.cls.has_field)
+
+
 def test_triplane_field_shapes_planes_and_what_a_point_reads() -> None:
     torch.manual_seed(0)
     field = TriplaneField(

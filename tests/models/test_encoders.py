@@ -12,6 +12,13 @@ from nerfrl.models.encoders.resnet import Conv, ResNet18, fuse_batchnorm
 from tests.conftest import tiny
 
 
+def test_every_cnn_name_has_its_backbone() -> None:
+    from nerfrl.models.encoders.image import BACKBONES
+    from nerfrl.names import CNNS
+
+    assert tuple(BACKBONES) == CNNS
+
+
 def test_resnet18_standard_parameter_count() -> None:
     assert sum(p.numel() for p in ResNet18().parameters()) == 11_176_512
     assert sum(p.numel() for p in ResNet18(classes=1000).parameters()) == 11_689_512
@@ -198,6 +205,7 @@ def test_cnn_width_reaches_the_convnet_and_only_the_convnet() -> None:
 def test_paper_preset_builds_the_authors_architecture() -> None:
     from nerfrl import stages
     from nerfrl.models.data import DataSpec
+    from nerfrl.names import ENV_NAMES
 
     spec = DataSpec(
         "door",
@@ -209,7 +217,10 @@ def test_paper_preset_builds_the_authors_architecture() -> None:
         10,
     )
     cfg = stages.load("pretrain").make_config("paper", env="door")
-    assert cfg.dilate == 24  # the authors' 29 px at 180 px, at door's 150 x 200
+    for env in ENV_NAMES:  # the authors' 29 px at 180 px, at the rows the paper collect renders
+        rows = stages.load("collect").make_config("paper", env=env).size[0]
+        dilate = stages.load("pretrain").make_config("paper", env=env).dilate
+        assert dilate == round(29 * rows / 180), env
     model = build_model(cfg, spec)
     enc, field = model.encoder, model.decoder.field
     assert enc.g[0].in_features == 512 * 5 * 7 + 12 and enc.g[0].out_features == 128

@@ -5,7 +5,9 @@ import numpy as np
 from PIL import Image
 from stable_baselines3.common.vec_env import DummyVecEnv
 
+from nerfrl.names import MASK_PERTURBATIONS
 from nerfrl.rl.evaluate import (
+    PERTURBATIONS,
     MaskPerturbation,
     Summary,
     remove_patches,
@@ -15,6 +17,10 @@ from nerfrl.rl.evaluate import (
 )
 from nerfrl.rl.wrapper import EncoderFeatures, EncodingVecEnv, StateFeatures
 from tests.rl.conftest import ProjectionEncoder, make_tiny
+
+
+def test_every_mask_perturbation_level_has_its_patch_count() -> None:
+    assert tuple(PERTURBATIONS) == MASK_PERTURBATIONS
 
 
 def test_remove_patches_clears_exactly_the_asked_patches() -> None:

@@ -8,9 +8,9 @@ from PIL import Image
 
 from nerfrl import stages
 from nerfrl.errors import ConfigError
-from nerfrl.rl.evaluate import TEST_SEED_BASE
 from nerfrl.rl.policy import PolicyInfo
 from nerfrl.rl.ppo import select_checkpoint
+from nerfrl.rl.seeds import TEST_SEED_BASE
 from nerfrl.stages import eval as ev
 from nerfrl.stages import ppo, split_params
 from nerfrl.store import artifact_id

@@ -75,9 +75,9 @@ def cameras_xml(
 
 
 def visual_xml(n_tiles: int, height: int, width: int) -> str:
-    """<visual>: no shadows, no multisampling (the measured floor), coarse tessellation (at
-    64 px a 16-sided cylinder looks round; fine meshes tripled the mug's render time), and an
-    offscreen buffer big enough for the tiles."""
+    """<visual>: no shadows, no multisampling (bench_envs.py's floor needs both off; docs/speed.md),
+    coarse tessellation (at 64 px a 16-sided cylinder looks round, and fine meshes slow the mug's
+    render), and an offscreen buffer big enough for the tiles."""
     _, _, bh, bw = tile_grid(n_tiles, height, width)
     return (
         f'<visual><quality shadowsize="0" offsamples="0" numslices="16" numstacks="4" '

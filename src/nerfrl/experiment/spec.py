@@ -11,7 +11,7 @@ from typing import Any
 
 from nerfrl import stages
 from nerfrl.names import ENV_NAMES, METHODS, SHAPE_SPLITS
-from nerfrl.stages import ConfigError, typed
+from nerfrl.stages import DEFAULT_PRESET, ConfigError, typed
 
 STAGE_SECTIONS = ("collect", "pretrain", "freeze", "render", "ppo", "eval", "compare")
 TOP_KEYS: dict[str, Any] = {
@@ -35,7 +35,6 @@ its own, collected with these parameters, on which every encoder's probes are al
 `[publish]` (where `nerfrl run` writes the study's curve file, tables and figures, and the
 curve files of earlier stores it pools with; paths relative to the folder nerfrl runs in)."""
 PER_METHOD = ("pretrain", "freeze", "render", "ppo")  # stages whose nodes belong to one method
-DEFAULT_PRESET = "tiny"
 
 
 @dataclass(frozen=True)

@@ -16,11 +16,10 @@ from pathlib import Path
 from typing import Any
 
 from nerfrl.experiment.plan import Plan
-from nerfrl.names import method_label, other_width
+from nerfrl.names import STANDARDISED, method_label, other_width, variant_label
 from nerfrl.stages.compare import label as run_label
 from nerfrl.store import Store
 
-STANDARDISED = " (standardised)"
 REPRESENTATION = (
     "encoder",
     "steps",
@@ -83,11 +82,7 @@ def _names(params: dict[str, Any]) -> tuple[str, str]:
     """An encoder's row name as compare names its runs (method, untrained, a convnet width other
     than 32) and the tag of its figures' file names."""
     width, untrained = other_width(params), params["epochs"] == 0
-    name = (
-        method_label(params["encoder"], params["decoder"])
-        + (", untrained" if untrained else "")
-        + (f", width {width}" if width else "")
-    )
+    name = variant_label(method_label(params["encoder"], params["decoder"]), untrained, width)
     tag = (
         ("field-" if params["encoder"] == "field" else "")
         + params["decoder"]

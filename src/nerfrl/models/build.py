@@ -16,13 +16,12 @@ from nerfrl.models.decoders.conv import ConvDecoder
 from nerfrl.models.decoders.nerf import NerfDecoder
 from nerfrl.models.encoders.field import FieldEncoder
 from nerfrl.models.encoders.image import ImageEncoder
+from nerfrl.names import NORMS
 
 ENCODERS: dict[str, type[nn.Module]] = {
     "image": ImageEncoder,  # a CNN per masked view + camera, merged over views
     "field": FieldEncoder,  # pixel-aligned features on a 3D grid, 3D CNN
 }
-
-NORMS = ("batch", "group", "none")
 
 
 def validate(encoder: str, decoder: str, norm: str = "batch") -> None:

@@ -171,8 +171,8 @@ class Reporter:
     `geometry` > 0, the simulator's solids of that many of the samples, which each NeRF latent's
     surface is scored against.
 
-    Rendering every pixel of every view would cost minutes on a CPU; 256 pixels per view of 48
-    samples estimate both PSNRs to within ~0.1 dB.
+    Rendering every pixel of every view at every report would be slow on a CPU; 256 pixels per
+    view of 48 samples estimate both PSNRs closely enough to tell checkpoints apart.
     """
 
     def __init__(

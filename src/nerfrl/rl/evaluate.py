@@ -11,10 +11,6 @@ from stable_baselines3.common.vec_env import VecEnv
 
 from nerfrl.rl.stats import wilson_interval
 
-EVAL_SEED_BASE = 10**6
-"""Training-time evaluation episodes use env seeds EVAL_SEED_BASE + i; training seeds stay below."""
-TEST_SEED_BASE = 2 * 10**6
-"""The eval stage tests on other seeds than those that chose the best checkpoint."""
 PERTURBATIONS: dict[str, int] = {"none": 0, "low": 2, "high": 6}
 """Patches removed per object per view (paper appendix, "Mask Perturbations")."""
 

@@ -29,12 +29,11 @@ from stable_baselines3.common.monitor import Monitor
 from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv, VecEnv
 
 from nerfrl.errors import ConfigError
-from nerfrl.rl.evaluate import EVAL_SEED_BASE, Act, Summary, random_actor, run_episodes
+from nerfrl.rl.evaluate import Act, Summary, random_actor, run_episodes
+from nerfrl.rl.seeds import EVAL_SEED_BASE, TRAIN_SEED_STRIDE
 from nerfrl.rl.wrapper import EncodingVecEnv, FeaturizedEnv, Featurizer
 
 EnvFn = Callable[[], gym.Env]
-TRAIN_SEED_STRIDE = 1000
-"""Training env j of run seed s starts from env seed 1000 s + j (all below EVAL_SEED_BASE)."""
 TENSORBOARD = "tensorboard"
 """The folder of a ppo artifact holding its TensorBoard event files (`nerfrl board` reads it)."""
 
@@ -260,9 +259,9 @@ class EvalCheckpointCallback(BaseCallback):
 def one_torch_thread() -> Iterator[None]:
     """PPO's 64-wide MLPs run on one thread while the block runs: for layers that small one
     thread beats two OpenMP workers, and the env worker processes keep the cores. The frozen
-    encoder takes all cores for its batched forward pass (FrozenEncoder.encode). Measured on 2
-    cores, push, n_envs=2 (keypoints / image-encoder steps/s): everything on one thread 593 / 67,
-    everything on two 432 / 98, this split 543 / 103."""
+    encoder takes all cores for its batched forward pass (FrozenEncoder.encode): on 2 cores this
+    split keeps most of keypoint PPO's one-thread speed and all of encoder PPO's two-thread speed
+    (docs/speed.md, "PPO with the encoder in the loop")."""
     import torch
 
     before = torch.get_num_threads()

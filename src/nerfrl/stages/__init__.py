@@ -25,7 +25,16 @@ from typing import Any, Union, get_args, get_origin, get_type_hints
 from nerfrl.errors import ConfigError
 from nerfrl.store import Artifact, BuildResult, Store
 
-__all__ = ["STAGES", "ConfigError", "Resolved", "Stage", "load", "register", "split_params"]
+__all__ = [
+    "DEFAULT_PRESET",
+    "STAGES",
+    "ConfigError",
+    "Resolved",
+    "Stage",
+    "load",
+    "register",
+    "split_params",
+]
 
 # One line per stage. A new stage is one new module plus one line here.
 STAGES: dict[str, str] = {
@@ -37,6 +46,9 @@ STAGES: dict[str, str] = {
     "eval": "nerfrl.stages.eval",
     "compare": "nerfrl.stages.compare",
 }
+
+DEFAULT_PRESET = "tiny"
+"""The preset a command or experiment file uses when it names none (every stage has it)."""
 
 # Fields that choose *how* a result is computed, never *what* it is: recorded, not hashed.
 RUNTIME_FIELDS = frozenset({"device", "workers", "loader", "cache_mb", "max_minutes"})

@@ -169,8 +169,9 @@ def _worker(jobs: list[Job], todo: Any, done: Any) -> None:
 
 def _shards(jobs: list[Job], workers: int, indices: list[int]) -> Iterator[tuple[int, dict]]:
     """(index, shard) of the shards `indices`, in the order they finish. The parent renders
-    shards too while the `workers - 1` spawned processes start up (their imports cost ~0.7 s,
-    which idled the parent and held two workers to 1.2-1.3x one on small datasets)."""
+    shards too while the `workers - 1` spawned processes start up (their imports are slow: a
+    parent that only waited for them idled, and two workers barely beat one on small datasets;
+    docs/speed.md has the speed-up now)."""
     helpers = min(workers, len(indices)) - 1
     if helpers < 1:
         yield from ((i, _shard(jobs[i])) for i in indices)

@@ -2,10 +2,11 @@
 
 The policy is never retrained; mask perturbations (paper appendix, "Mask Perturbations") change
 the masks fed to the frozen encoder, never the images. Test episodes use env seeds
-2*10**6 + 10**4 seed + i, disjoint from the training-time evaluation seeds that chose the best
-checkpoint. `shapes` picks the split the test episodes draw their shapes from, whatever the
-policy trained on: "all" (the default) is every shape, as before the split existed (the envs of
-every policy trained on `all`); "train" / "test" tests on one side of the env's held-out region.
+TEST_SEED_BASE + TEST_SEED_STRIDE * seed + i (nerfrl.rl.seeds), disjoint from the training-time
+evaluation seeds that chose the best checkpoint. `shapes` picks the split the test episodes draw
+their shapes from, whatever the policy trained on: "all" (the default) is every shape, as before
+the split existed (the envs of every policy trained on `all`); "train" / "test" tests on one
+side of the env's held-out region.
 Artifact: eval.json, episodes.csv and videos/episode_*.gif (views side by side; under
 mask perturbation a row shows the views cut to the perturbed masks the encoder received; for
 NeRF encoders a last row shows the decoder's reconstruction from the current latent).
@@ -20,7 +21,7 @@ from pathlib import Path
 from typing import Any, ClassVar
 
 from nerfrl.errors import ConfigError, check_fields
-from nerfrl.names import SHAPE_SPLITS
+from nerfrl.names import MASK_PERTURBATIONS, SHAPE_SPLITS
 
 VERSION = 2  # 2: the convnet runs NCHW (latents equal to float rounding)
 INPUTS: dict[str, str] = {"policy": "ppo"}
@@ -62,7 +63,7 @@ class Config:
             positive=("episodes", "patch_frac", "n_envs"),
             nonnegative=("video", "seed"),
             fraction=("patch_frac",),
-            choices={"mask_perturb": ("none", "low", "high"), "shapes": SHAPE_SPLITS},
+            choices={"mask_perturb": MASK_PERTURBATIONS, "shapes": SHAPE_SPLITS},
         )
 
 
@@ -96,7 +97,6 @@ def run(cfg: Config, inputs: dict[str, Path], out_dir: Path) -> dict[str, float 
     from nerfrl.models.device import resolve_device
     from nerfrl.rl.evaluate import (
         PERTURBATIONS,
-        TEST_SEED_BASE,
         MaskPerturbation,
         Summary,
         test_rollouts,
@@ -104,6 +104,7 @@ def run(cfg: Config, inputs: dict[str, Path], out_dir: Path) -> dict[str, float 
     )
     from nerfrl.rl.policy import PolicyInfo, make_featurizer
     from nerfrl.rl.ppo import NerfrlEnvFn, make_vec_env, one_torch_thread, select_checkpoint
+    from nerfrl.rl.seeds import TEST_SEED_BASE, TEST_SEED_STRIDE
     from nerfrl.rl.wrapper import EncodingVecEnv
 
     ppo_dir = Path(inputs["policy"])
@@ -135,7 +136,7 @@ def run(cfg: Config, inputs: dict[str, Path], out_dir: Path) -> dict[str, float 
                 from nerfrl.models.frozen import reconstructor
 
                 recon = reconstructor(Path(inputs["policy.encoder.pretrain"]), encoder_dir)
-            first = TEST_SEED_BASE + 10_000 * cfg.seed
+            first = TEST_SEED_BASE + TEST_SEED_STRIDE * cfg.seed
             eps, frames = test_rollouts(
                 venv,
                 policy,

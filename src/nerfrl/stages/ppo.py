@@ -17,6 +17,7 @@ from typing import Any, ClassVar
 
 from nerfrl.errors import ConfigError, as_res, check_fields
 from nerfrl.names import ENV_NAMES, SHAPE_SPLITS, STATES
+from nerfrl.rl.seeds import MAX_PPO_SEED, TRAIN_SEED_STRIDE
 
 VERSION = 3  # 3: the convnet runs NCHW (latents equal to float rounding)
 INPUTS: dict[str, str] = {"encoder": "freeze"}
@@ -36,7 +37,8 @@ class Config:
     steps: int = 1_000_000
     """Environment steps (the paper does not state its budget; its plots run to about 1e6)."""
     seed: int = 0
-    """Seeds PPO and the training envs (env seeds 1000 seed + j; eval seeds 10**6 + i)."""
+    """Seeds PPO and the training envs (env seeds TRAIN_SEED_STRIDE * seed + j; training-time
+    eval seeds EVAL_SEED_BASE + i: nerfrl.rl.seeds)."""
     n_envs: int = 2
     """Parallel environments (worker processes); changes results, so part of the id."""
     eval_every: int = 10_000
@@ -107,11 +109,11 @@ class Config:
                 f"gae_lambda = {self.gae_lambda}; valid: ent_coef >= 0, "
                 "0 < gamma <= 1, 0 <= gae_lambda <= 1"
             )
-        if self.batch_size < 2 or self.seed >= 1000 or self.n_envs > 1000:
+        if self.batch_size < 2 or self.seed >= MAX_PPO_SEED or self.n_envs > TRAIN_SEED_STRIDE:
             raise ConfigError(
                 f"ppo: batch_size = {self.batch_size}, seed = {self.seed}, n_envs = "
-                f"{self.n_envs}; valid: batch_size >= 2, seed < 1000 and n_envs <= "
-                "1000 (disjoint env seeds)"
+                f"{self.n_envs}; valid: batch_size >= 2, seed < {MAX_PPO_SEED} and n_envs <= "
+                f"{TRAIN_SEED_STRIDE} (disjoint env seeds)"
             )
 
 

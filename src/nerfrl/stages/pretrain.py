@@ -83,8 +83,8 @@ PRESETS: dict[str, dict[str, object]] = {
         "enc_res": 0,
         "norm": "group",
         "merge": "concat",
-        # width 8: door PPO 0.93, 0.97 at 61,440 (width 32: 0.43, 0.80), probes 0.70 (0.65),
-        # +4.20 dB (+5.10); PPO at 0.56-0.70 of keypoint PPO (width 32: 0.35; docs/speed.md)
+        # width 8: door's policies learned best from it, and with it PPO meets bench_rl.py's
+        # speed floor, though it reconstructs worse than width 32 (docs/speed.md, docs/rl.md)
         "cnn_width": 8,
         "balance": "objects",
         "dilate": 10,
@@ -93,21 +93,20 @@ PRESETS: dict[str, dict[str, object]] = {
         "field_cube": 0.0,
         "report_every": 300,
         "report_geometry": 4,
-        # comp.+field: a 16^3 grid of 16 features, 4.9 ms per observation on one core (the
-        # paper's 40^3 of 32: 137 ms; bench_models.py)
+        # comp.+field: a 16^3 grid of 16 features (the paper's: 40^3 of 32), cheap enough to
+        # encode in the PPO loop on one core (docs/speed.md, bench_models.py)
         "grid": 16,
         "field_features": 16,
         "checkpoints": (1, 2, 4, 6),
-        # each budget: the study's minutes at the steps/s it assumes (docs/speed.md)
-        # door: 15 minutes of one core at ~3.3 steps/s (width 8); CURL makes 32 steps/s
-        # there, so the NeRF's core-minutes are ten times the steps
+        # each env's step budget: what its study's training minutes on one core bought
+        # (docs/representation.md); CURL's steps are cheaper, so its budget is the NeRF's
+        # core-minutes in CURL steps (docs/rl.md)
         "door": {**_CPU_DOOR, "decoder=curl": {"epochs": 50, "steps": 30000, "report_every": 3000}},
-        # door-parts: 8 scenes a step, 1.7x the steps a minute of 12 (docs/representation.md)
+        # door-parts: 8 scenes a step, which make more steps a minute than 12 (docs/speed.md)
         "door-parts": {**_CPU_DOOR, "batch": 8},
-        # push: 45 minutes at ~1.0 steps/s
         "push": {"epochs": 4, "checkpoints": (1, 2, 4), "steps": 2800},
-        # mug: the door's posed tri-plane field and lr decay; 45 minutes at ~1.7 steps/s;
-        # CURL: the width-8 NeRF's 17.6 minutes (42,000 steps: 16.6 minutes on one core)
+        # mug: the door's posed tri-plane field and lr decay; CURL: the width-8 NeRF's
+        # core-minutes (docs/rl.md)
         "mug": {
             "field": "triplane",
             "width": 64,

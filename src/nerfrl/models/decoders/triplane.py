@@ -53,7 +53,7 @@ class TriplaneField(nn.Module):
     def planes(self, z: Tensor) -> Tensor:
         """z [B, m, k] -> planes [B * m, 3, C, R, R]."""
         h = torch.relu(self.start(z.flatten(0, 1))).reshape(-1, 128, 4, 4)
-        # channels-last: the upsampling convolutions train ~1.7x faster on CPU
+        # channels-last: the upsampling convolutions train faster on CPU (docs/speed.md)
         out = self.up(h.contiguous(memory_format=torch.channels_last)).contiguous()
         return out.reshape(out.shape[0], 3, self.c, *out.shape[-2:])
 

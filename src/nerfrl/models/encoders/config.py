@@ -8,7 +8,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 from nerfrl.errors import check_fields
-from nerfrl.names import MERGES
+from nerfrl.names import CNNS, MERGES, POOLS
 
 
 @dataclass(frozen=True)
@@ -35,9 +35,9 @@ class EncoderConfig:
             positive=("latent", "grid", "field_features", "hidden"),
             nonnegative=("field_cube", "enc_res", "curl_view"),
             choices={
-                "cnn": ("resnet18", "convnet"),
+                "cnn": CNNS,
                 "cnn_width": (8, 16, 32, 64),
-                "pool": ("mean", "flatten"),
+                "pool": POOLS,
                 "merge": MERGES,
             },
         )

@@ -1,4 +1,5 @@
-"""A four-layer strided CNN: the `cpu` preset's image backbone, ~10x cheaper than ResNet-18."""
+"""A four-layer strided CNN: the `cpu` preset's image backbone, far cheaper than ResNet-18
+(docs/speed.md)."""
 
 from __future__ import annotations
 
@@ -21,8 +22,7 @@ def widths(width: int) -> tuple[int, int, int, int]:
 class ConvNet(nn.Module):
     """4x4 stride-2 convolutions (`width` = 32: 32, 64, 128, 128 channels) with ReLU: a 64x64
     view becomes a 4x4 map whose cells still say where in the image an object is. The arithmetic
-    grows with width squared (one core, an observation of 8 views: 7.3-7.6 ms at 32, 3.4-3.5 at
-    16, 2.0-2.6 at 8; docs/speed.md). `norm`: batch | group | none.
+    grows with width squared (docs/speed.md times each width). `norm`: batch | group | none.
 
     x: [B, 3, H, W] -> [B, 4 width, H/16, W/16].
     """
@@ -51,8 +51,7 @@ class ConvNet(nn.Module):
 
     def stages(self, x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """(the stride-4 map [B, 2 width, H/4, W/4], the last map). NCHW throughout: GroupNorm on
-        channels-last maps costs more than the convolutions gain (3.5 vs 4.6 ms an observation
-        at width 16, one core; docs/speed.md)."""
+        channels-last maps costs more than the convolutions gain (docs/speed.md)."""
         early = self.net[: self.split](x.contiguous())
         return early, self.net[self.split :](early)
 

@@ -8,10 +8,9 @@ from torch.nn import functional as F
 
 from nerfrl.models.encoders.convnet import ConvNet
 from nerfrl.models.encoders.resnet import ResNet18
-from nerfrl.names import MERGES
+from nerfrl.names import MERGES, POOLS
 
 BACKBONES = {"resnet18": ResNet18, "convnet": ConvNet}
-POOLS = ("mean", "flatten")
 
 
 def normalise_cameras(cameras: Tensor, res: tuple[int, int]) -> Tensor:

@@ -25,9 +25,9 @@ class Conv(nn.Conv2d):
 
     At the encoder's 32 px the last stages see 2x2 and 1x1 maps, where a padded 3x3 convolution
     spends most of its time on zeros; the dense [C_in*H*W, C_out*H'*W'] matrix of the same linear
-    map is 2-6x faster on CPU (results agree to float rounding). The matrix is built from the
-    weights on first use and rebuilt when they change (their version counter), so frozen encoders
-    pay once and training never uses it.
+    map is faster on CPU (results agree to float rounding; docs/speed.md). The matrix is built
+    from the weights on first use and rebuilt when they change (their version counter), so frozen
+    encoders pay once and training never uses it.
     """
 
     def __init__(self, *args: object, **kwargs: object) -> None:
@@ -139,8 +139,8 @@ class ResNet18(nn.Module):
 
     def stages(self, x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """(layer 1's stride-4 map, layer 4's map)."""
-        # The 3-channel stem runs channels-last: its conv and max-pool are 2-10x faster on CPU
-        # (the later stages are faster contiguous).
+        # The 3-channel stem runs channels-last: its conv and max-pool are faster that way on CPU
+        # (the later stages are faster contiguous; docs/speed.md).
         x = x.contiguous(memory_format=torch.channels_last)
         early = self.layer1(self.maxpool(torch.relu(self.bn1(self.conv1(x)))).contiguous())
         return early, self.layer4(self.layer3(self.layer2(early)))
