@@ -102,7 +102,7 @@ def test_shape_split_table_gives_each_split_and_the_drop(tmp_path: Path) -> None
 def test_the_published_studies_name_their_data_files() -> None:
     """Each cpu study publishes where its committed curve files are, and they exist."""
     root = Path(__file__).resolve().parents[1]
-    for name in ("cpu-door", "cpu-mug", "cpu-push"):
+    for name in ("cpu-door", "cpu-door-61k", "cpu-mug", "cpu-push"):
         exp = Experiment.load(root / "experiments" / f"{name}.toml")
         assert exp.publish_out and exp.curves
         out = root / exp.publish_out
