@@ -347,3 +347,17 @@ def test_a_job_keeps_its_results_and_says_how_far_along_it_is() -> None:
     assert job.results == ["ppo: step 0/128, 0.0 min: success 0.00, return 0.00"]
     assert job.last == "ppo: 32/128 (25%), 3 s"
     assert job.status().startswith("2.0 min, 25%, ~6 min left")
+
+
+def test_state_runs_are_single_shape_where_the_file_says_and_pose_always() -> None:
+    def shapes(name: str) -> dict[str, set[bool]]:
+        plan = expand(Experiment.load(ROOT / "experiments" / f"{name}.toml"))
+        out: dict[str, set[bool]] = {}
+        for n in plan.nodes:
+            if n.stage == "ppo" and n.cfg.state is not None:
+                out.setdefault(n.method, set()).add(n.cfg.single_shape)
+        return out
+
+    assert shapes("mug-budget") == {"keypoints": {False}, "pose": {True}}
+    assert shapes("cpu-push") == {"keypoints": {True}, "pose": {True}, "random": {False}}
+    assert shapes("paper-single-shape") == {"keypoints": {True}, "pose": {True}}

@@ -100,7 +100,8 @@ def expand(exp: Experiment) -> Plan:
     for env in exp.envs:
         learned = [m for m in exp.methods if METHODS[m].state is None]
         states = [m for m in exp.methods if METHODS[m].state is not None]
-        single = "pose" in states or bool(exp.overrides.get("collect", {}).get("single_shape"))
+        # state runs are single-shape where the data is, pose always; else as [ppo.<method>] says
+        single = bool(exp.overrides.get("collect", {}).get("single_shape"))
         runs: list[Node] = []
         probe = None
         if learned and exp.probe_data:
