@@ -13,7 +13,7 @@ from nerfrl.rl.policy import PolicyInfo
 from nerfrl.rl.ppo import TENSORBOARD
 from nerfrl.store import Artifact, Store
 from tests.conftest import run_cli
-from tests.rl.conftest import install_doubles
+from tests.rl.conftest import TINY_PPO, install_doubles
 
 
 @pytest.fixture
@@ -32,12 +32,7 @@ def tiny_ppo(store: Store, monkeypatch: pytest.MonkeyPatch, tmp_path: Path) -> A
         views=2,
         res=16,
         n_envs=1,
-        steps=128,
-        eval_every=64,
-        eval_episodes=2,
-        checkpoint_every=64,
-        n_steps=32,
-        batch_size=32,
+        **TINY_PPO,
     )
     return stage.run(store, cfg, {}).artifact
 

@@ -417,11 +417,8 @@ def run_experiment(
     from nerfrl import page
 
     _say(f"page: {page.write_page(plan, store, page.default_dir(plan, store), reused=before)}")
-    target = out_dir or (Path(plan.experiment.publish_out) if plan.experiment.publish_out else None)
-    if target is not None:
-        for note in experiment.publish(plan, store, target):
-            _say(note)
-        _say(f"published {plan.experiment.name} in {target}")
+    if out_dir is not None or plan.experiment.publish_out:
+        _publish(plan, store, out_dir)
 
 
 @app.command("publish")
@@ -436,10 +433,17 @@ def publish_(
     from nerfrl import experiment
 
     plan = experiment.load_plan(file)
-    target = out_dir or (Path(plan.experiment.publish_out) if plan.experiment.publish_out else None)
-    if target is None:
+    if out_dir is None and not plan.experiment.publish_out:
         raise ConfigError(f"{file} has no [publish] out; give --out DIR")
-    for note in experiment.publish(plan, _store(), target):
+    _publish(plan, _store(), out_dir)
+
+
+def _publish(plan: Any, store: Store, out_dir: Path | None) -> None:
+    """Publish the plan in `out_dir`, else where its file's [publish] out says."""
+    from nerfrl import experiment
+
+    target = out_dir or Path(plan.experiment.publish_out)
+    for note in experiment.publish(plan, store, target):
         _say(note)
     _say(f"published {plan.experiment.name} in {target}")
 

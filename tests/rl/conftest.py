@@ -12,6 +12,10 @@ import numpy as np
 import pytest
 
 V, RES, OBJECTS = 2, 16, ("agent", "goal")
+TINY_PPO: dict[str, int] = dict(
+    steps=128, eval_every=64, eval_episodes=2, checkpoint_every=64, n_steps=32, batch_size=32
+)
+"""PPO settings of a test-size run (a few seconds): ppo Config fields."""
 
 
 def _blob(pos: np.ndarray, res: int) -> np.ndarray:

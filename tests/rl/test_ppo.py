@@ -16,19 +16,9 @@ from nerfrl.rl.ppo import (
 )
 from nerfrl.rl.wrapper import EncoderFeatures, StateFeatures
 from nerfrl.stages.ppo import Config
-from tests.rl.conftest import ProjectionEncoder, make_tiny
+from tests.rl.conftest import TINY_PPO, ProjectionEncoder, make_tiny
 
-TINY = TrainSettings.of(
-    Config(
-        steps=128,
-        seed=0,
-        eval_every=64,
-        eval_episodes=2,
-        checkpoint_every=64,
-        n_steps=32,
-        batch_size=32,
-    )
-)
+TINY = TrainSettings.of(Config(seed=0, **TINY_PPO))
 
 
 def test_tiny_ppo_on_latents_writes_curve_and_checkpoints(

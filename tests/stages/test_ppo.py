@@ -12,11 +12,9 @@ from nerfrl.names import ENV_REVISIONS
 from nerfrl.rl.policy import PolicyInfo, env_kwargs
 from nerfrl.stages import ppo, split_params
 from nerfrl.store import artifact_id, canonical_json
-from tests.rl.conftest import install_doubles
+from tests.rl.conftest import TINY_PPO, install_doubles
 
-TINY = dict(
-    steps=128, eval_every=64, eval_episodes=2, checkpoint_every=64, n_steps=32, batch_size=32
-)
+TINY = TINY_PPO
 
 
 def tiny_encoder_run(monkeypatch: pytest.MonkeyPatch, root: Path) -> tuple[Path, dict, object]:

@@ -178,7 +178,8 @@ def publish(plan: Plan, store: Store, out: Path) -> list[str]:
         mine.append(path)
         runs += found
     named = sorted({Path(p) for g in plan.experiment.curves for p in glob.glob(g)})
-    files = [p for p in named if p.resolve() not in {m.resolve() for m in mine}]
+    written = {m.resolve() for m in mine}
+    files = [p for p in named if p.resolve() not in written]
     pooled, notes = compare.pool(files, runs)
     if not pooled:
         raise ConfigError(
