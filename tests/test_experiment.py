@@ -15,7 +15,7 @@ from pathlib import Path
 import pytest
 
 from nerfrl.cli import main
-from nerfrl.experiment import Experiment, Job, expand
+from nerfrl.experiment import Experiment, Job, expand, load_plan
 from nerfrl.names import METHODS
 from nerfrl.stages import ConfigError
 from nerfrl.store import Store
@@ -319,23 +319,75 @@ def test_dry_run_shows_each_nodes_config_and_where_each_value_came_from(tmp_path
 def test_eval_shapes_adds_a_best_checkpoint_eval_per_run_and_split() -> None:
     plan = expand(Experiment.load(ROOT / "experiments" / "unseen-shapes.toml"))
     runs = [n for n in plan.nodes if n.stage == "ppo"]
-    evals = [n for n in plan.nodes if n.stage == "eval"]
+    evals = [n for n in plan.nodes if n.stage == "eval" and not n.curve]
+    curves = [n for n in plan.nodes if n.stage == "eval" and n.curve]
     assert all(r.cfg.shapes == "train" for r in runs)
     assert len(evals) == 2 * len(runs)
     assert {(e.inputs["policy"].id, e.cfg.shapes) for e in evals} == {
         (r.id, s) for r in runs for s in ("train", "test")
     }
     assert all(e.cfg.mask_perturb == "none" and e.cfg.checkpoint == "best" for e in evals)
+    assert all(e.cfg.shapes == "test" and e.cfg.video == 0 for e in curves)
+    assert {(e.inputs["policy"].id, e.cfg.checkpoint) for e in curves} == {
+        (r.id, c) for r in runs for c in (*(str(15360 * k) for k in range(1, 8)), "last")
+    }
     probes = {n.inputs["probe"].id for n in plan.nodes if n.stage == "freeze"}
     assert {n.cfg.shapes for n in plan.nodes if n.id in probes} == {"test"}
 
 
-def test_eval_shapes_is_checked() -> None:
+@pytest.mark.parametrize("key", ["eval_shapes", "curve_shapes"])
+def test_eval_shapes_is_checked(key: str) -> None:
     base = {"envs": ["door"], "methods": ["keypoints"], "preset": "tiny"}
-    with pytest.raises(ConfigError, match="valid: each of train, test, all"):
-        Experiment.from_dict({**base, "eval_shapes": ["train", "train"]})
+    with pytest.raises(ConfigError, match=f"{key}: 'train' is unknown or repeated"):
+        Experiment.from_dict({**base, key: ["train", "train"]})
     with pytest.raises(ConfigError, match="single-shape"):
-        expand(Experiment.from_dict({**base, "methods": ["pose"], "eval_shapes": ["test"]}))
+        expand(Experiment.from_dict({**base, "methods": ["pose"], key: ["test"]}))
+
+
+def test_curve_evaluations_leave_every_other_id_alone() -> None:
+    """curve_shapes adds eval nodes only; the other nodes keep their ids."""
+    base = {"envs": ["door"], "methods": ["comp+image", "keypoints"], "preset": "tiny"}
+    plain = {n.id for n in expand(Experiment.from_dict(base)).nodes if n.stage != "compare"}
+    more = expand(Experiment.from_dict({**base, "curve_shapes": ["test"]})).nodes
+    assert plain == {n.id for n in more if not n.curve and n.stage != "compare"}
+
+
+@pytest.mark.parametrize(
+    ("every", "steps", "n_envs", "want"),
+    [
+        (1024, 2048, 2, ["1024", "last"]),
+        (1001, 3000, 8, ["1008", "2008", "last"]),  # the first step at or past, in steps of 8
+        (4096, 2048, 2, ["last"]),
+    ],
+)
+def test_checkpoint_steps_are_the_ones_ppo_saves(
+    every: int, steps: int, n_envs: int, want: list[str]
+) -> None:
+    from nerfrl.experiment.plan import checkpoint_steps
+    from nerfrl.stages.ppo import Config
+
+    cfg = Config(env="door", state="keypoints", steps=steps, checkpoint_every=every, n_envs=n_envs)
+    assert checkpoint_steps(cfg) == want
+
+
+def test_a_render_report_covers_every_decoder_that_draws_and_the_probe_data() -> None:
+    raw = {
+        "envs": ["door"],
+        "methods": ["comp+image", "conv-c", "curl"],
+        "probe_data": {"n": 10, "shapes": "test"},
+        "render": {"report": 8, "geometry": 2},
+    }
+    renders = {n.label: n for n in expand(Experiment.from_dict(raw)).nodes if n.stage == "render"}
+    assert sorted(renders) == [
+        "door comp+image @best render",
+        "door comp+image @best render probe data",
+        "door conv-c @best render",
+        "door conv-c @best render probe data",
+    ]
+    assert renders["door conv-c @best render"].cfg.geometry == 0  # no field: no geometry
+    assert not renders["door conv-c @best render"].cfg.orbit
+    probe = renders["door comp+image @best render probe data"].inputs["data"]
+    assert probe.cfg.shapes == "test"
 
 
 def test_a_job_keeps_its_results_and_says_how_far_along_it_is() -> None:
@@ -361,3 +413,33 @@ def test_state_runs_are_single_shape_where_the_file_says_and_pose_always() -> No
     assert shapes("mug-budget") == {"keypoints": {False}, "pose": {True}}
     assert shapes("cpu-push") == {"keypoints": {True}, "pose": {True}, "random": {False}}
     assert shapes("paper-single-shape") == {"keypoints": {True}, "pose": {True}}
+
+
+def test_the_runner_takes_the_deepest_ready_node_first() -> None:
+    """A finished run's evaluations come before the next run; parents always first."""
+    from nerfrl.experiment.execute import ordered
+
+    raw = {"envs": ["door"], "methods": ["comp+image", "keypoints"], "seeds": [0, 1]}
+    plan = expand(Experiment.from_dict({**raw, "preset": "tiny", "eval_shapes": ["test"]}))
+    order = ordered(plan.nodes)
+    assert sorted(n.id for n in order) == sorted(n.id for n in plan.nodes)
+    seen: set[str] = set()
+    for n in order:
+        assert all(p.id in seen for p in n.inputs.values())
+        seen.add(n.id)
+    stages_ = [n.stage for n in order]
+    first_eval = stages_.index("eval")
+    assert first_eval < len(stages_) - 1 - stages_[::-1].index("ppo")  # before the last run
+    assert order[first_eval].inputs["policy"] is order[first_eval - 1]  # right after its run
+
+
+def test_only_keeps_the_named_rows_with_a_compare_of_their_own(tmp_path: Path) -> None:
+    path = _write(tmp_path, {**STATE_ONLY, "methods": ["keypoints", "random"]})
+    full, part = load_plan(path), load_plan(path, "keypoints")
+    assert {n.method for n in part.nodes if n.stage == "ppo"} == {"keypoints"}
+    assert {n.id for n in part.nodes if n.stage == "ppo"} < {n.id for n in full.nodes}
+    assert part.compares["push"].id != full.compares["push"].id
+    with pytest.raises(
+        ConfigError, match=r"--only 'pose': pose is not a method .* keypoints, random"
+    ):
+        load_plan(path, "pose")

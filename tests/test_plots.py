@@ -50,3 +50,16 @@ def test_figures_are_written(tmp_path: Path) -> None:
     assert "CURL (n=3)" in (tmp_path / "fig.svg").read_text()
     png = plot_run([0, 1], [0.0, 1.0], [0.0, 2.0], tmp_path / "run.png", "t")
     assert png.read_bytes()[:4] == b"\x89PNG"
+
+
+def test_plot_splits_draws_a_panel_per_method(tmp_path: Path) -> None:
+    from nerfrl.plots import plot_splits
+
+    seeds = {s: (np.array([0, 64, 128]), np.array([0.0, 0.5, 1.0 - s / 4])) for s in range(2)}
+    curves = {m: {"train shapes": seeds, "test shapes": seeds} for m in ("A", "B", "C")}
+    paths = plot_splits(curves, tmp_path / "splits", "t")
+    assert [p.suffix for p in paths] == [".png", ".svg"]
+    from PIL import Image
+
+    width, height = Image.open(paths[0]).size
+    assert width > 2.5 * height  # three panels side by side

@@ -88,15 +88,33 @@ def test_pooled_data_files_keep_earlier_rows_and_replace_measured_ones(tmp_path:
 
 def test_shape_split_table_gives_each_split_and_the_drop(tmp_path: Path) -> None:
     rows = [
-        {"method": "M", "seed": str(s), "shapes": split, "success": str(v)}
+        {"method": "M", "seed": str(s), "shapes": split, "checkpoint": "best", "success": str(v)}
         for s, (a, b) in enumerate([(1.0, 0.5), (0.9, 0.6), (0.8, 0.2)])
         for split, v in (("train", a), ("test", b))
     ]
-    line = tables.splits_md(rows, resamples=200).splitlines()[2]
+    curve = {"method": "M", "seed": "0", "shapes": "test", "checkpoint": "curve", "step": "64"}
+    line = tables.splits_md([*rows, {**curve, "success": "0.0"}], resamples=200).splitlines()[2]
     cells = [c.strip() for c in line.strip("|").split("|")]
     assert cells[:2] == ["M", "0 1 2"]
     assert cells[2].startswith("0.90 [") and cells[3].startswith("0.43 [")  # IQM of 3 = mean
     assert cells[4].startswith("0.47 [")  # drops 0.5, 0.3, 0.6
+
+
+def test_split_curves_pair_each_method_s_training_curve_with_its_split_evaluations() -> None:
+    import numpy as np
+
+    from nerfrl.stages.compare import Run
+
+    runs = [Run("door", m, 0, np.array([0, 64, 128]), np.array([0.0, 0.5, 1.0])) for m in "MN"]
+    rows = [
+        {"method": "M", "seed": "0", "shapes": "test", "checkpoint": c, "step": st, "success": v}
+        for c, st, v in (("curve", "128", "0.25"), ("curve", "64", "0.5"), ("best", "128", "1"))
+    ]
+    curves = tables.split_curves(runs, rows)
+    assert list(curves) == ["M"]  # N has no curve evaluations
+    steps, success = curves["M"]["test shapes"][0]
+    assert steps.tolist() == [64, 128] and success.tolist() == [0.5, 0.25]
+    assert curves["M"]["training-time (train shapes)"][0][1].tolist() == [0.0, 0.5, 1.0]
 
 
 def test_the_published_studies_name_their_data_files() -> None:

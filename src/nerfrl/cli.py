@@ -221,18 +221,25 @@ def freeze(
 @app.command()
 @with_config_flags(stage_config("render"), skip=("device",))
 def render(
-    id: Annotated[str, typer.Argument(help="pretrain artifact id (a NeRF decoder).")],
+    id: Annotated[str, typer.Argument(help="pretrain artifact id (a decoder that draws images).")],
+    data: Annotated[
+        str | None,
+        typer.Option(help="collect artifact to render and report on [default: the pretrain's]."),
+    ] = None,
     preset: Annotated[str, typer.Option(help=PRESET_HELP.format(stage="render"))] = DEFAULT_PRESET,
     device: DeviceOpt = "auto",
     as_json: JsonOpt = False,
     show_config: ShowOpt = False,
     **overrides: Any,
 ) -> None:
-    """Render what a NeRF latent knows: input views, novel views, each object alone."""
+    """Render what a latent knows: input views, novel views, each object alone; with --report,
+    the representation report on the dataset (one the encoder never saw: --data)."""
     stage = stages.load("render")
     cfg = _config(stage, preset, None, {**overrides, "device": device}, show=show_config)
     store = _store()
     inputs = {"pretrain": _resolve_input(store, "id", "pretrain", id)}
+    if data is not None:
+        inputs["data"] = _resolve_input(store, "data", "collect", data)
     a = _run(stage, cfg, inputs, as_json)
     _say(f"images in {a.path}")
 
@@ -372,6 +379,15 @@ def compare(
         _say(f"plots copied to {out_dir}")
 
 
+OnlyOpt = Annotated[
+    str | None,
+    typer.Option(
+        help="Only these methods of the file, comma-separated (a compare and curve file of "
+        "their own)."
+    ),
+]
+
+
 @app.command("run")
 def run_experiment(
     file: Annotated[Path, typer.Argument(help="Experiment file (experiments/*.toml).")],
@@ -388,6 +404,7 @@ def run_experiment(
     ] = None,
     executor: Annotated[str, typer.Option(help="local or ray.")] = "local",
     address: Annotated[str | None, typer.Option(help="Ray cluster address.")] = None,
+    only: OnlyOpt = None,
 ) -> None:
     """Run an experiment file: plan the stage graph, compute only what the store lacks, then
     publish its curve file, figures and tables where the file's [publish] table says."""
@@ -399,7 +416,7 @@ def run_experiment(
         raise ConfigError(f"--jobs {jobs} is invalid; valid: 1 or more")
     if pin and executor != "local":
         raise ConfigError("--pin is for --executor local (Ray places its own tasks)")
-    plan = experiment.load_plan(file)
+    plan = experiment.load_plan(file, only)
     if pin:
         experiment.cores_for(jobs)  # enough cores, before anything runs
     store = _store(writable=not dry_run)
@@ -427,12 +444,13 @@ def publish_(
     out_dir: Annotated[
         Path | None, typer.Option("--out", help="[default: the file's [publish] out].")
     ] = None,
+    only: OnlyOpt = None,
 ) -> None:
     """Publish what the store holds of an experiment, running nothing: its curve file, and the
     figures and tables of it pooled with the committed curve files the file names."""
     from nerfrl import experiment
 
-    plan = experiment.load_plan(file)
+    plan = experiment.load_plan(file, only)
     if out_dir is None and not plan.experiment.publish_out:
         raise ConfigError(f"{file} has no [publish] out; give --out DIR")
     _publish(plan, _store(), out_dir)

@@ -97,6 +97,9 @@ STATES: tuple[str, ...] = tuple(m.state for m in METHODS.values() if m.state)
 RENDERABLE: tuple[str, ...] = ("comp-nerf", "global-nerf")
 """Decoders with a density field that `render` draws: == the DECODERS whose class has_field
 (a test holds them equal), here so that planning imports no torch."""
+RECONSTRUCTING: tuple[str, ...] = ("comp-nerf", "global-nerf", "comp-conv", "global-conv")
+"""Decoders that draw whole images, which the representation report scores: == the DECODERS
+whose class reconstructs (a test holds them equal)."""
 
 
 def method_label(encoder: str, decoder: str) -> str:

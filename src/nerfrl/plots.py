@@ -133,3 +133,34 @@ def plot_methods(
         fig.savefig(p, dpi=150)
     plt.close(fig)
     return paths
+
+
+def plot_splits(
+    curves: dict[str, dict[str, dict[int, tuple[np.ndarray, np.ndarray]]]], stem: Path, title: str
+) -> list[Path]:
+    """One panel per method: its success on each shape split against steps, the mean over seeds
+    as a line, each seed thin (curves: method -> split label -> seed -> (steps, success)),
+    written as PNG and SVG."""
+    plt = _pyplot()
+    n = len(curves)
+    fig, axes = plt.subplots(
+        1, n, figsize=(3.2 * n, 3.2), sharey=True, squeeze=False, constrained_layout=True
+    )
+    for ax, (method, splits) in zip(axes[0], curves.items(), strict=True):
+        for (split, seeds), col in zip(splits.items(), ("tab:blue", "tab:red"), strict=False):
+            grid = sorted({int(s) for steps, _ in seeds.values() for s in steps})
+            rows = [np.interp(grid, steps, success) for steps, success in seeds.values()]
+            for steps, success in seeds.values():
+                ax.plot(steps, success, color=col, lw=0.6, alpha=0.4)
+            ax.plot(grid, np.mean(rows, 0), color=col, lw=1.8, label=f"{split} (n={len(rows)})")
+        ax.set(title=method, xlabel="environment steps", ylim=(-0.02, 1.02))
+        ax.title.set_fontsize(9)
+        ax.grid(alpha=0.3)
+        ax.legend(fontsize=7, title="mean; thin: each seed", title_fontsize=7)
+    axes[0][0].set_ylabel("success rate")
+    fig.suptitle(title)
+    paths = [stem.with_suffix(s) for s in (".png", ".svg")]
+    for p in paths:
+        fig.savefig(p, dpi=130)
+    plt.close(fig)
+    return paths

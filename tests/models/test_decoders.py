@@ -231,6 +231,13 @@ def test_renderable_names_the_decoders_with_a_field() -> None:
     assert RENDERABLE == tuple(k for k, d in DECODERS.items() if d.cls.has_field)
 
 
+def test_reconstructing_names_the_decoders_that_draw_images() -> None:
+    from nerfrl.models.decoders import DECODERS
+    from nerfrl.names import RECONSTRUCTING
+
+    assert RECONSTRUCTING == tuple(k for k, d in DECODERS.items() if d.cls.reconstructs)
+
+
 def test_triplane_field_shapes_planes_and_what_a_point_reads() -> None:
     torch.manual_seed(0)
     field = TriplaneField(

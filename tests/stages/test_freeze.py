@@ -7,6 +7,7 @@ import numpy as np
 import pytest
 import torch
 
+from nerfrl.errors import ConfigError
 from nerfrl.models.data import load, split
 from nerfrl.models.frozen import FrozenEncoder
 from nerfrl.stages import freeze, pretrain, render
@@ -122,6 +123,45 @@ def test_render_writes_views_and_orbit(pretrained: Path, tmp_path: Path) -> None
     views = Image.open(tmp_path / "views.png")
     assert views.size == (2 * 16, 4 * 16)  # input, composed, each object alone
     assert Image.open(tmp_path / "orbit.gif").n_frames == 3
+
+
+def test_render_reports_on_a_dataset_the_encoder_never_saw(
+    pretrained: Path, tmp_path: Path
+) -> None:
+    """With report, the representation report scores every sample of the input "data" (another
+    seed) against that dataset's own mean image; on the pretrain's data, its held-out side."""
+    other = tmp_path / "data"
+    write_synthetic(other / "data.zarr", n=4, views=2, res=16, seed=7)
+    cfg = render.Config(orbit=False, report=4)
+    out = {}
+    for name, inputs in (
+        ("own", lineage(pretrained)),
+        ("other", {**lineage(pretrained), "data": other}),
+    ):
+        (tmp_path / name).mkdir()
+        out[name] = render.run(cfg, inputs, tmp_path / name)
+        report = json.loads((tmp_path / name / "report.json").read_text())
+        assert out[name]["psnr_region_gain"] == pytest.approx(
+            report["psnr_region"] - report["mean_psnr_region"]
+        )
+        assert not any("r2" in k for k in report)  # probes are freeze's: fit and test disjoint
+    assert out["own"]["psnr_region"] != out["other"]["psnr_region"]
+
+
+def test_render_draws_a_decoder_without_a_field_only_at_the_input_views(
+    tmp_path: Path,
+) -> None:
+    write_synthetic(tmp_path / "collect" / "data.zarr", n=4, views=2, res=16, seed=2)
+    pre = tmp_path / "pretrain"
+    pre.mkdir()
+    pretrain.run(
+        tiny(encoder="image", decoder="comp-conv", epochs=1), {"data": tmp_path / "collect"}, pre
+    )
+    with pytest.raises(ConfigError, match="orbit = false"):
+        render.check(render.Config(), lineage(pre))
+    (tmp_path / "r").mkdir()
+    metrics = render.run(render.Config(orbit=False, report=2), lineage(pre), tmp_path / "r")
+    assert metrics["frames"] == 0 and "psnr_region_gain" in metrics and "iou_mean" not in metrics
 
 
 def test_orbit_starts_at_the_first_camera() -> None:

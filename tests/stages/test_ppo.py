@@ -77,6 +77,8 @@ def test_shapes_split_enters_the_id_and_needs_the_multi_shape_env() -> None:
 
 
 def test_encoder_run_writes_curve_checkpoints_and_policy_info(monkeypatch, tmp_path: Path) -> None:
+    from nerfrl.experiment.plan import checkpoint_steps
+
     out, metrics, _ = tiny_encoder_run(monkeypatch, tmp_path)
     for name in ("curve.csv", "curve.json", "curve.png", "checkpoints.json", "ppo.json"):
         assert (out / name).stat().st_size > 0
@@ -85,6 +87,8 @@ def test_encoder_run_writes_curve_checkpoints_and_policy_info(monkeypatch, tmp_p
     cks = json.loads((out / "checkpoints.json").read_text())
     assert [c["step"] for c in cks] == [64, 128]
     assert all((out / "checkpoints" / c["path"]).is_file() for c in cks)
+    cfg = ppo.Config(**PolicyInfo.read(out).config)  # what experiment curves evaluate
+    assert checkpoint_steps(cfg) == [*(str(c["step"]) for c in cks[:-1]), "last"]
     info = PolicyInfo.read(out)
     assert info.method == metrics["method"] == "NeRF-RL comp.+image" and info.dim == 8
     assert info.env == "tiny" and info.normalize and info.env_kwargs["views"] == 2

@@ -155,6 +155,28 @@ def execute(
         raise ConfigError(f"unknown executor {executor!r}; valid: local, ray")
 
 
+DEPTH = {"collect": 0, "pretrain": 1, "freeze": 2, "render": 3, "ppo": 3, "eval": 4, "compare": 5}
+"""How far down the stage graph a stage is: of the nodes ready to run, the deepest go first."""
+
+
+def _priority(n: Node) -> int:
+    return -DEPTH.get(n.stage, 0)
+
+
+def ordered(todo: list[Node]) -> list[Node]:
+    """`todo` in the order the runner takes it: parents first, and of the nodes whose parents
+    are done, the deepest stage first (plan order among equals), so that a finished run's
+    evaluations come before the next run and a study stopped early leaves whole chains."""
+    pending, out = list(todo), []
+    while pending:
+        waiting = {n.id for n in pending}
+        ready = [n for n in pending if all(p.id not in waiting for p in n.inputs.values())]
+        nxt = min(ready, key=_priority)  # min keeps the first of equals
+        out.append(nxt)
+        pending.remove(nxt)
+    return out
+
+
 def _execute_local(
     todo: list[Node],
     store: Store,
@@ -164,7 +186,7 @@ def _execute_local(
     cores: list[int] | None = None,
 ) -> None:
     if jobs <= 1 and cores is None:
-        for n in todo:
+        for n in ordered(todo):
             run_node(*_payload(n, store))
             if on_done:
                 on_done(n, False)
@@ -175,11 +197,14 @@ def _execute_local(
     with ThreadPoolExecutor(max_workers=jobs) as pool:
         while pending or running:
             busy = {j.node.id for j in running.values()}
-            ready = [
-                n
-                for n in pending.values()
-                if all(p.id not in pending and p.id not in busy for p in n.inputs.values())
-            ]
+            ready = sorted(
+                (
+                    n
+                    for n in pending.values()
+                    if all(p.id not in pending and p.id not in busy for p in n.inputs.values())
+                ),
+                key=_priority,
+            )
             for n in ready[: jobs - len(running)]:
                 del pending[n.id]
                 job = Job(n, free.pop(0) if cores is not None else None)

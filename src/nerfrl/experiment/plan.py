@@ -3,13 +3,13 @@
 from __future__ import annotations
 
 from collections.abc import Mapping
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
 from nerfrl import stages
 from nerfrl.experiment.spec import Experiment
-from nerfrl.names import METHODS, RENDERABLE
+from nerfrl.names import METHODS, RECONSTRUCTING, RENDERABLE
 from nerfrl.stages import ConfigError, split_params
 from nerfrl.stages.ppo import observation_of
 from nerfrl.store import Store, artifact_id
@@ -28,6 +28,8 @@ class Node:
     env: str = ""
     method: str = ""
     seed: int | None = None
+    curve: bool = False
+    """An eval node of `curve_shapes`: one point of a learning curve, not a table's cell."""
     id: str = ""
 
     def __post_init__(self) -> None:
@@ -49,9 +51,20 @@ class Plan:
         return {n.id: store.find(n.stage, n.id) is not None for n in self.nodes}
 
 
-def load_plan(path: Path) -> Plan:
-    """The plan of an experiment file; any bad value is one ConfigError naming the file."""
+def load_plan(path: Path, only: str | None = None) -> Plan:
+    """The plan of an experiment file; any bad value is one ConfigError naming the file.
+    `only` (comma-separated methods of the file) keeps those rows: a study too long for one
+    sitting runs a few rows at a time, each set with a compare (and curve file) of its own."""
     exp = Experiment.load(path)
+    if only is not None:
+        keep = [m.strip() for m in only.split(",")]
+        bad = [m for m in keep if m not in exp.methods]
+        if bad or not keep:
+            raise ConfigError(
+                f"--only {only!r}: {', '.join(bad) or 'no method'} is not a method of {path}; "
+                f"valid: comma-separated, of {', '.join(exp.methods)}"
+            )
+        exp = replace(exp, methods=tuple(m for m in exp.methods if m in keep))
     try:
         return expand(exp)
     except ConfigError as e:
@@ -70,6 +83,7 @@ def expand(exp: Experiment) -> Plan:
         method: str | None = None,
         derived: Mapping[str, Any] | None = None,
         seed_of: int | None = None,
+        curve: bool = False,
         **params: Any,
     ) -> Node:
         s = stages.load(stage)
@@ -93,6 +107,7 @@ def expand(exp: Experiment) -> Plan:
             env or "",
             method or "",
             seed_of,
+            curve,
         )
         return nodes.setdefault(node.id, node)
 
@@ -138,15 +153,7 @@ def expand(exp: Experiment) -> Plan:
                     method=m,
                     checkpoint=ckpt,
                 )
-                if "render" in exp.overrides and method.decoder in RENDERABLE:
-                    add(
-                        "render",
-                        f"{env} {m} @{ckpt} render",
-                        {"pretrain": pre},
-                        env=env,
-                        method=m,
-                        checkpoint=ckpt,
-                    )
+                _renders(add, exp, pre, probe, env, m, ckpt)
                 for seed in exp.seeds:
                     runs.append(
                         add(
@@ -186,32 +193,74 @@ def expand(exp: Experiment) -> Plan:
     return Plan(exp, list(nodes.values()), compares)
 
 
+def _renders(
+    add: Any, exp: Experiment, pre: Node, probe: Node | None, env: str, m: str, ckpt: str
+) -> None:
+    """With a [render] table, the render nodes of one pretrain checkpoint: its own data for a
+    decoder with a 3D field; with [render] report, every decoder that draws images, and on the
+    probe dataset too where there is one (the report on data the encoder never saw)."""
+    table = exp.overrides.get("render")
+    decoder = METHODS[m].decoder
+    if table is None or decoder not in (RECONSTRUCTING if table.get("report") else RENDERABLE):
+        return
+    flat = {} if decoder in RENDERABLE else {"orbit": False, "mesh": False, "geometry": 0}
+    on = {"": {"pretrain": pre}} | (
+        {" probe data": {"pretrain": pre, "data": probe}} if probe and table.get("report") else {}
+    )
+    for tag, inputs in on.items():
+        add(
+            "render",
+            f"{env} {m} @{ckpt} render{tag}",
+            inputs,
+            env=env,
+            method=m,
+            checkpoint=ckpt,
+            **flat,
+        )
+
+
+def checkpoint_steps(cfg: Any) -> list[str]:
+    """The checkpoints a ppo config saves, as eval's `checkpoint` names them: every
+    checkpoint_every steps (the first step at or past each, counted in steps of n_envs) before
+    `steps`, then "last" (the end of the last rollout)."""
+    every, n = cfg.checkpoint_every, cfg.n_envs
+    return [str(-(-k // n) * n) for k in range(every, cfg.steps, every)] + ["last"]
+
+
 def _evals(add: Any, exp: Experiment, run: Node, env: str) -> None:
     """The eval nodes of one ppo run: its best checkpoint at each mask perturbation level of
-    `mask_perturb` and on each shape split of `eval_shapes` (their product); state policies see
-    no masks, random actions have no policy, a single-shape run has no splits."""
-    if run.cfg.state == "random" or not (exp.mask_perturb or exp.eval_shapes):
+    `mask_perturb` and on each shape split of `eval_shapes` (their product), then each of its
+    checkpoints on each split of `curve_shapes`; state policies see no masks, random actions
+    have no policy, a single-shape run has no splits."""
+    if run.cfg.state == "random" or not (exp.mask_perturb or exp.eval_shapes or exp.curve_shapes):
         return
     single = run.cfg.single_shape or run.cfg.state == "pose"
-    if single and set(exp.eval_shapes) - {"all"}:
+    if single and set(exp.eval_shapes + exp.curve_shapes) - {"all"}:
         raise ConfigError(
-            f"eval_shapes: {run.label} is a single-shape run, which has no shape splits; "
-            "valid there: all"
+            f"eval_shapes, curve_shapes: {run.label} is a single-shape run, which has no shape "
+            "splits; valid there: all"
         )
-    for mp in exp.mask_perturb or ("none",):
+    points: list[tuple[str, dict[str, Any]]] = []  # (label tags, eval params)
+    tabled = exp.mask_perturb or exp.eval_shapes
+    for mp in (exp.mask_perturb or ("none",)) if tabled else ():
         if run.cfg.state is not None and mp != "none":
             continue
         for split in exp.eval_shapes or ("all",):
             tags = (f" mask {mp}" if exp.mask_perturb else "") + (
                 f" shapes {split}" if exp.eval_shapes else ""
             )
-            add(
-                "eval",
-                f"{run.label}{tags}",
-                {"policy": run},
-                env=env,
-                method=run.method,
-                seed_of=run.seed,
-                mask_perturb=mp,
-                shapes=split,
-            )
+            points.append((tags, {"mask_perturb": mp, "shapes": split}))
+    for split in exp.curve_shapes:
+        for ckpt in checkpoint_steps(run.cfg):
+            params = {"curve": True, "checkpoint": ckpt, "shapes": split, "video": 0}
+            points.append((f" @{ckpt} shapes {split}", params))
+    for tags, params in points:
+        add(
+            "eval",
+            f"{run.label}{tags}",
+            {"policy": run},
+            env=env,
+            method=run.method,
+            seed_of=run.seed,
+            **params,
+        )

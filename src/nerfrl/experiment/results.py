@@ -11,6 +11,7 @@ from typing import Any
 from nerfrl.errors import ConfigError
 from nerfrl.experiment import tables
 from nerfrl.experiment.plan import Node, Plan
+from nerfrl.plots import plot_splits
 from nerfrl.stages import compare
 from nerfrl.store import Artifact, Store
 
@@ -209,11 +210,19 @@ def publish(plan: Plan, store: Store, out: Path) -> list[str]:
         ),
         (
             "shape-splits",
-            bool(exp.eval_shapes),
+            bool(exp.eval_shapes or exp.curve_shapes),
             lambda: tables.eval_rows(plan, store, "shapes"),
             tables.SPLITS,
-            ("method", "seed", "shapes"),
+            ("method", "seed", "shapes", "checkpoint", "step"),
             tables.splits_md,
+        ),
+        (
+            "report-splits",
+            any(n.stage == "render" and n.cfg.report for n in plan.nodes),
+            lambda: tables.report_rows(plan, store),
+            tables.REPORTS,
+            ("encoder", "shapes"),
+            tables.report_md,
         ),
     ]
     rep: list[dict[str, str]] = []
@@ -224,5 +233,7 @@ def publish(plan: Plan, store: Store, out: Path) -> list[str]:
         if rows:
             (out / f"{name}.md").write_text(markdown(rows))
         rep = rows if name == "representation" else rep
+        if name == "shape-splits" and (curves := tables.split_curves(pooled, rows)):
+            plot_splits(curves, out / "curves_shapes", f"{plan.experiment.name}: shape splits")
     (out / "table.md").write_text(tables.joined_md(out / "summary.csv", rep, cfg.at_steps))
     return notes

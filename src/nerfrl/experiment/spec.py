@@ -23,6 +23,7 @@ TOP_KEYS: dict[str, Any] = {
     "checkpoints": tuple[str | int, ...],
     "mask_perturb": tuple[str, ...],
     "eval_shapes": tuple[str, ...],
+    "curve_shapes": tuple[str, ...],
     "note": str,
 }
 """The experiment file's top-level keys and the type of each."""
@@ -51,6 +52,9 @@ class Experiment:
     mask_perturb: tuple[str, ...] = ()
     eval_shapes: tuple[str, ...] = ()
     """Each ppo run's best checkpoint is also evaluated on each of these shape splits."""
+    curve_shapes: tuple[str, ...] = ()
+    """Each ppo run's every checkpoint is also evaluated on each of these shape splits: their
+    learning curves beside the training-time one (which is on the shapes PPO trains on)."""
     overrides: Mapping[str, Mapping[str, Any]] = field(default_factory=dict)
     probe_data: Mapping[str, Any] = field(default_factory=dict)
     publish_out: str | None = None
@@ -93,6 +97,7 @@ class Experiment:
             checkpoints=tuple(str(c) for c in top.get("checkpoints", ("best",))),
             mask_perturb=top.get("mask_perturb", ()),
             eval_shapes=top.get("eval_shapes", ()),
+            curve_shapes=top.get("curve_shapes", ()),
             note=top.get("note", ""),
             overrides={k: dict(raw[k]) for k in STAGE_SECTIONS if k in raw},
             probe_data=tables["probe_data"],
@@ -116,14 +121,17 @@ class Experiment:
                         f"{', '.join(f'[{s}.<method>]' for s in PER_METHOD)} and names one of "
                         f"this experiment's methods: {', '.join(exp.methods)}"
                     )
-        for split in exp.eval_shapes:
-            if split not in SHAPE_SPLITS or exp.eval_shapes.count(split) > 1:
-                raise ConfigError(
-                    f"eval_shapes: {split!r} is unknown or repeated; valid: each of "
-                    f"{', '.join(SHAPE_SPLITS)} at most once"
-                )
-        if exp.eval_shapes and "shapes" in exp.overrides.get("eval", {}):
-            raise ConfigError("give the eval splits once: eval_shapes, or [eval] shapes")
+        for key, splits in (("eval_shapes", exp.eval_shapes), ("curve_shapes", exp.curve_shapes)):
+            for split in splits:
+                if split not in SHAPE_SPLITS or splits.count(split) > 1:
+                    raise ConfigError(
+                        f"{key}: {split!r} is unknown or repeated; valid: each of "
+                        f"{', '.join(SHAPE_SPLITS)} at most once"
+                    )
+        if (exp.eval_shapes or exp.curve_shapes) and "shapes" in exp.overrides.get("eval", {}):
+            raise ConfigError(
+                "give the eval splits once: eval_shapes / curve_shapes, or [eval] shapes"
+            )
         if not exp.envs or not exp.methods:
             raise ConfigError("an experiment names at least one env and one method")
         return exp

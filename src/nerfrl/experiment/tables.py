@@ -46,8 +46,9 @@ REPRESENTATION_HEADER = (
 LEVELS = ("none", "low", "high")
 MASKS = ("method", "seed", "level", "success", "ppo", "eval")
 """mask-perturbation.csv's columns: one evaluation of a policy's best checkpoint."""
-SPLITS = ("method", "seed", "shapes", "success", "ppo", "eval")
-"""shape-splits.csv's columns: one evaluation of a policy's best checkpoint on a shape split."""
+SPLITS = ("method", "seed", "shapes", "checkpoint", "step", "success", "ppo", "eval")
+"""shape-splits.csv's columns: one evaluation of a policy's checkpoint on a shape split; its
+checkpoint is the table's (best) or "curve" (a point of a learning curve, at `step`)."""
 
 
 def read_csv(path: Path, columns: Sequence[str]) -> list[dict[str, str]]:
@@ -168,21 +169,21 @@ def eval_rows(plan: Plan, store: Store, kind: str) -> list[dict[str, Any]]:
         run = store.find("ppo", policy.id)
         if a is None or run is None:
             continue
-        if kind == "level" and ("encoder" not in policy.inputs or n.cfg.shapes != "all"):
+        if kind == "level" and (n.curve or "encoder" not in policy.inputs or n.cfg.shapes != "all"):
             continue
         if kind == "shapes" and n.cfg.mask_perturb != "none":
             continue
         result = json.loads((a.path / "eval.json").read_text())
-        rows.append(
-            {
-                "method": _run_method(store, run.path),
-                "seed": policy.cfg.seed,
-                kind: n.cfg.mask_perturb if kind == "level" else n.cfg.shapes,
-                "success": result["success_rate"],
-                "ppo": policy.id,
-                "eval": n.id,
+        row = {"method": _run_method(store, run.path), "seed": policy.cfg.seed}
+        if kind == "level":
+            row["level"] = n.cfg.mask_perturb
+        else:
+            row |= {
+                "shapes": n.cfg.shapes,
+                "checkpoint": "curve" if n.curve else n.cfg.checkpoint,
+                "step": result["checkpoint_step"],
             }
-        )
+        rows.append(row | {"success": result["success_rate"], "ppo": policy.id, "eval": n.id})
     return rows
 
 
@@ -272,7 +273,7 @@ def splits_md(rows: list[dict[str, str]], ci: float = 0.95, resamples: int = 200
     from nerfrl.rl.stats import iqm, stratified_bootstrap_ci
 
     methods: dict[str, dict[str, dict[int, float]]] = {}
-    for r in rows:
+    for r in (r for r in rows if r["checkpoint"] != "curve"):
         methods.setdefault(r["method"], {}).setdefault(r["shapes"], {})[int(r["seed"])] = float(
             r["success"]
         )
@@ -301,3 +302,92 @@ def splits_md(rows: list[dict[str, str]], ci: float = 0.95, resamples: int = 200
             f"| {name} | {' '.join(map(str, seeds))} | " + " | ".join(cells) + f" | {drop} |"
         )
     return "\n".join(lines) + "\n"
+
+
+def split_curves(
+    runs: Sequence[Any], rows: list[dict[str, str]]
+) -> dict[str, dict[str, dict[int, tuple[Any, Any]]]]:
+    """Per method that has curve evaluations: its training-time curve (the shapes PPO trained on)
+    from `runs` and, from the "curve" rows of shape-splits, one curve per evaluated split, each
+    per seed as (steps, success) (plots.plot_splits draws them)."""
+    import numpy as np
+
+    out: dict[str, dict[str, dict[int, tuple[Any, Any]]]] = {}
+    points: dict[tuple[str, str, int], list[tuple[int, float]]] = {}
+    for r in (r for r in rows if r["checkpoint"] == "curve"):
+        key = (r["method"], f"{r['shapes']} shapes", int(r["seed"]))
+        points.setdefault(key, []).append((int(r["step"]), float(r["success"])))
+    methods = {m for m, _, _ in points}
+    for run in runs:
+        if run.method in methods:
+            panel = out.setdefault(run.method, {}).setdefault("training-time (train shapes)", {})
+            panel[run.seed] = (np.asarray(run.steps), np.asarray(run.success))
+    for (method, split, seed), pts in sorted(points.items()):
+        steps, success = zip(*sorted(pts), strict=True)
+        out.setdefault(method, {}).setdefault(split, {})[seed] = (
+            np.array(steps),
+            np.array(success),
+        )
+    return out
+
+
+# ---- the representation on each shape split -----------------------------------------------------
+REPORTS = (
+    "encoder",
+    "shapes",
+    "psnr",
+    "gain",
+    "full_psnr",
+    "iou",
+    "probes",
+    "render",
+    "pretrain",
+    "data",
+)
+"""report-splits.csv's columns: one encoder's report on one dataset (its own held-out episodes,
+or data it never saw), as printed, then the ids it came from."""
+
+
+def report_rows(plan: Plan, store: Store) -> list[dict[str, Any]]:
+    """One row per built render node with a report: the reconstruction PSNR over the dataset's
+    mean image, geometry IoU (3D fields) and the per-object probes' mlp R^2 (held-out episodes
+    of the encoder's data, or the probe dataset) of the freeze of the same pretrain."""
+    rows = []
+    for n in (n for n in plan.nodes if n.stage == "render" and n.cfg.report):
+        a = store.find("render", n.id)
+        pre = n.inputs["pretrain"]
+        frz = next(
+            (f for f in plan.nodes if f.stage == "freeze" and f.inputs.get("pretrain") is pre),
+            None,
+        )
+        f = None if frz is None else store.find("freeze", frz.id)
+        if a is None:
+            continue
+        m = a.manifest["metrics"]
+        other = "data" in n.inputs
+        data = n.inputs["data"] if other else pre.inputs["data"]
+        probes = {} if f is None else json.loads((f.path / "probes.json").read_text())
+        r2 = probes.get("other_mlp_r2_mean" if other else "heldout_mlp_r2_mean")
+        rows.append(
+            {
+                "encoder": _names(store.find("pretrain", pre.id).manifest["params"])[0],
+                "shapes": data.cfg.shapes,
+                "psnr": f"{m['psnr_region']:.1f} ({m['mean_psnr_region']:.1f})",
+                "gain": f"{m['psnr_region_gain']:+.1f}",
+                "full_psnr": f"{m['psnr_full']:.1f}",
+                "iou": "-" if "iou_mean" not in m else f"{m['iou_mean']:.2f}",
+                "probes": "-" if r2 is None else f"{r2:.2f}",
+                "render": n.id,
+                "pretrain": pre.id,
+                "data": data.id,
+            }
+        )
+    return rows
+
+
+def report_md(rows: list[dict[str, str]]) -> str:
+    head = (
+        "| encoder | shapes | loss-region PSNR (mean image) | gain | full PSNR | geometry IoU "
+        "| probes (mlp R^2 mean) |\n| --- | --- | --- | --- | --- | --- | --- |\n"
+    )
+    return head + "".join("| " + " | ".join(r[c] for c in REPORTS[:7]) + " |\n" for r in rows)

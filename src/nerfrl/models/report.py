@@ -284,9 +284,11 @@ class Reporter:
 
     @torch.no_grad()
     def __call__(
-        self, model: torch.nn.Module, device: torch.device | str = "cpu"
+        self, model: torch.nn.Module, device: torch.device | str = "cpu", probes: bool = True
     ) -> dict[str, float]:
-        """The report of `model` (an AutoEncoder) in eval mode; the model is left as it was."""
+        """The report of `model` (an AutoEncoder) in eval mode, the probes too unless `probes`
+        is False (their fit and test samples are disjoint only in a split dataset); the model
+        is left as it was."""
         was = model.training
         model.eval()
         try:
@@ -302,7 +304,7 @@ class Reporter:
                 out |= self.error_shares(pred)
                 if self.solids and dec.has_field:
                     out |= self.geometry(dec, z[: len(self.solids)])
-            if self.targets is not None:
+            if probes and self.targets is not None:
                 out |= self.probes(model.encoder, device)
             return out
         finally:

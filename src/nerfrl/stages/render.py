@@ -1,5 +1,9 @@
-"""Stage `render`: images of one dataset sample decoded by a NeRF-decoder artifact, at the input
-views and on an orbit of novel views around the workspace centre (each object alone, composed).
+"""Stage `render`: images of one dataset sample decoded by a pretrained artifact, at the input
+views and, for a decoder with a 3D field, on an orbit of novel views around the workspace centre
+(each object alone, composed); optionally the representation report on that dataset.
+
+The dataset is the pretrain's own, or the optional input "data": a dataset the encoder never saw
+(another seed, another shape split), whose samples the report then scores all.
 
 torch is imported inside run() so that the CLI starts fast.
 """
@@ -10,11 +14,17 @@ import json
 import math
 from dataclasses import dataclass
 from pathlib import Path
+from typing import TYPE_CHECKING, ClassVar
 
 from nerfrl.errors import ConfigError, check_fields
 
+if TYPE_CHECKING:
+    import numpy as np
+
+    from nerfrl.models.data import Dataset
+
 VERSION = 3  # bumped whenever one config would now build a different artifact
-INPUTS: dict[str, str] = {"pretrain": "pretrain"}
+INPUTS: dict[str, str] = {"pretrain": "pretrain"}  # optional "data": a collect artifact
 SUMMARY: tuple[str, ...] = ("sample", "orbit", "frames")
 
 
@@ -31,11 +41,17 @@ class Config:
     mesh_res: int = 64  # marching-cubes grid points per axis over the workspace box
     mesh_level: float = 0.0  # surface density per metre (0: ln 2 / cell, 50% opacity per cell)
     geometry: int = 0  # held-out samples (one per episode) the geometric accuracy averages over
+    report: int = 0  # held-out samples of the representation report (PSNRs over the mean image,
+    # with a 3D field geometry on `geometry` of them: models.report.Reporter); 0: no report
     device: str = "auto"  # auto | cpu | cuda (not part of the artifact id)
+
+    LATE_FIELDS: ClassVar[frozenset[str]] = frozenset({"report"})
 
     def __post_init__(self) -> None:
         check_fields(
-            self, positive=("frames",), nonnegative=("sample", "views", "geometry", "mesh_level")
+            self,
+            positive=("frames",),
+            nonnegative=("sample", "views", "geometry", "mesh_level", "report"),
         )
         if self.mesh_res < 8:
             raise ConfigError(f"render: mesh_res = {self.mesh_res} is invalid; valid: >= 8")
@@ -70,22 +86,29 @@ def orbit_cameras(camera, workspace, frames: int, res: tuple[int, int]):
 
 
 def check(cfg: Config, inputs: dict[str, Path]) -> None:
-    """Before anything is built: a decoder with a 3D field, and a sample and views the data
-    has."""
+    """Before anything is built: a decoder that draws images (with a 3D field for an orbit, a
+    mesh or geometry), and a sample and views the data has."""
     import zarr
 
     from nerfrl.models.checkpoints import checkpoint_epoch
     from nerfrl.models.decoders import DECODERS
 
     info = json.loads((Path(inputs["pretrain"]) / "model.json").read_text())
-    if not DECODERS[info["decoder"]].cls.has_field:
+    cls = DECODERS[info["decoder"]].cls
+    if (cfg.orbit or cfg.mesh or cfg.geometry) and not cls.has_field:
         fields = [k for k, d in DECODERS.items() if d.cls.has_field]
         raise ConfigError(
-            f"render needs a decoder with a 3D field ({', '.join(fields)}), "
+            f"render: orbit, mesh and geometry need a decoder with a 3D field "
+            f"({', '.join(fields)}), this artifact has {info['decoder']!r}: set orbit = false"
+        )
+    if not cls.reconstructs:
+        drawn = [k for k, d in DECODERS.items() if d.cls.reconstructs]
+        raise ConfigError(
+            f"render needs a decoder that draws images ({', '.join(drawn)}), "
             f"this artifact has {info['decoder']!r}"
         )
     checkpoint_epoch(Path(inputs["pretrain"]), cfg.checkpoint)  # one that exists
-    images = zarr.open_group(Path(inputs["pretrain.data"]) / "data.zarr", mode="r")["images"]
+    images = zarr.open_group(data_of(inputs) / "data.zarr", mode="r")["images"]
     n, v = images.shape[:2]
     if not 0 <= cfg.sample < n:
         raise ConfigError(f"render: sample = {cfg.sample} is out of range; valid: 0..{n - 1}")
@@ -93,8 +116,28 @@ def check(cfg: Config, inputs: dict[str, Path]) -> None:
         raise ConfigError(f"render: views = {list(cfg.views)}; valid: 0..{v - 1}")
 
 
+def data_of(inputs: dict[str, Path]) -> Path:
+    """The dataset rendered: the input "data" where given, else the pretrain's own."""
+    return Path(inputs.get("data", inputs["pretrain.data"]))
+
+
+def held_out(ds: Dataset, pre: Path, other: bool) -> tuple[np.ndarray, np.ndarray]:
+    """(train, held-out) sample indices: the pretrain's own split of its dataset, or every
+    sample of another dataset on both sides (its mean image is then its own)."""
+    import numpy as np
+
+    from nerfrl.models.data import split
+
+    if other:
+        every = np.arange(len(ds.episode))
+        return every, every
+    saved = json.loads((pre / "config.json").read_text())
+    return split(ds.episode, saved["val_fraction"], saved["seed"])
+
+
 def run(cfg: Config, inputs: dict[str, Path], out_dir: Path) -> dict:
-    """Write views.png (rows: input, composed, each object) and orbit.gif/orbit.png."""
+    """Write views.png (rows: input, composed, each object), orbit.gif/orbit.png and, with
+    cfg.report, report.json."""
     import numpy as np
     import torch
     from PIL import Image
@@ -105,7 +148,7 @@ def run(cfg: Config, inputs: dict[str, Path], out_dir: Path) -> dict:
 
     set_threads()
     pre = Path(inputs["pretrain"])
-    data_dir = Path(inputs["pretrain.data"])
+    data_dir = data_of(inputs)
     device = resolve_device(cfg.device)
     model, _, epoch = load_checkpoint(pre, cfg.checkpoint)
     model = model.to(device)
@@ -146,21 +189,35 @@ def run(cfg: Config, inputs: dict[str, Path], out_dir: Path) -> dict:
             Image.fromarray(np.concatenate(list(frames), 0)).save(out_dir / "orbit.png")
             n_frames = len(imgs)
     metrics = {"epoch": epoch, "views": len(views), "frames": n_frames, "objects": int(z.shape[1])}
+    other = "data" in inputs
     if cfg.mesh:
-        metrics |= meshes(cfg, model.decoder, model.encoder, ds, pre, out_dir)
+        metrics |= meshes(cfg, model.decoder, model.encoder, ds, pre, out_dir, other)
+    if cfg.report:
+        from nerfrl.models.report import Reporter
+
+        train, val = held_out(ds, pre, other)
+        geometry = cfg.geometry if dec.has_field else 0
+        reporter = Reporter(ds, train, val, samples=cfg.report, geometry=geometry)
+        report = reporter(model, device, probes=False)
+        (out_dir / "report.json").write_text(json.dumps(report, indent=1))
+        metrics |= {k: report[k] for k in REPORTED if k in report}
     return metrics
 
 
-def meshes(cfg: Config, decoder, encoder, ds, pre: Path, out_dir: Path) -> dict:  # noqa: ANN001
+REPORTED = ("psnr_region", "mean_psnr_region", "psnr_region_gain", "psnr_full", "iou_mean")
+"""The report's numbers a render artifact's metrics repeat (report.json holds them all)."""
+
+
+def meshes(cfg: Config, decoder, encoder, ds, pre: Path, out_dir: Path, other: bool) -> dict:  # noqa: ANN001
     """Surfaces of the sample's latents (meshes/, mesh.png beside the truth) and the geometric
-    accuracy of the sample and, given cfg.geometry, of that many held-out samples."""
+    accuracy of the sample and, given cfg.geometry, of that many held-out samples (`held_out`)."""
     import numpy as np
     import torch
 
     import nerfrl.envs
     from nerfrl.envs.geometry import ObjectGeometry, merged, sample_geometry
     from nerfrl.models import mesh
-    from nerfrl.models.data import split, to_batch
+    from nerfrl.models.data import to_batch
 
     if ds.shape_params is None or ds.state is None or ds.keypoints is None:
         raise ConfigError("--mesh needs a dataset collected from an env (shapes, state, keypoints)")
@@ -190,10 +247,9 @@ def meshes(cfg: Config, decoder, encoder, ds, pre: Path, out_dir: Path) -> dict:
         one = mesh.object_metrics(surface, gt[name], ex.grid)
         out |= {f"sample_{k}_{name}": v for k, v in one.items()}
     if cfg.geometry:
-        saved = json.loads((pre / "config.json").read_text())
-        _, val = split(ds.episode, saved["val_fraction"], saved["seed"])
-        held_out = len(val) > 0  # a dataset of one episode holds none out: use its samples
-        pool = val if held_out else np.arange(len(ds.episode))
+        _, val = held_out(ds, pre, other)
+        kept = len(val) > 0  # a dataset of one episode holds none out: use its samples
+        pool = val if kept else np.arange(len(ds.episode))
         first = np.unique(ds.episode[pool], return_index=True)[1]
         rest = np.setdiff1d(np.arange(len(pool)), first)  # more than one per episode if short
         idx = pool[np.sort(np.concatenate([first, rest])[: cfg.geometry])]
@@ -204,7 +260,7 @@ def meshes(cfg: Config, decoder, encoder, ds, pre: Path, out_dir: Path) -> dict:
             json.dumps(
                 {
                     "samples": idx.tolist(),
-                    "held_out": held_out,
+                    "held_out": kept,
                     "mesh_res": cfg.mesh_res,
                     "level": ex.level,
                     **report,
