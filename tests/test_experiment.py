@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import io
 import os
+import shutil
 import signal
 import subprocess
 import sys
@@ -443,3 +444,27 @@ def test_only_keeps_the_named_rows_with_a_compare_of_their_own(tmp_path: Path) -
         ConfigError, match=r"--only 'pose': pose is not a method .* keypoints, random"
     ):
         load_plan(path, "pose")
+
+
+def test_publishing_part_way_keeps_the_runs_built_so_far(tmp_path: Path) -> None:
+    """Before its compare is built, a study's curve file holds the runs the store has, added
+    to the ones an earlier store wrote there."""
+    from nerfrl.experiment import run_node
+    from nerfrl.experiment.execute import _payload
+    from nerfrl.stages.compare import read_runs
+
+    store = tmp_path / "store"
+    store.mkdir()
+    raw = {**STATE_ONLY, "methods": ["keypoints"], "seeds": [0, 1]}
+    path = _write(tmp_path, {**raw, "publish": {"out": str(tmp_path / "out")}})
+    plan = load_plan(path)
+    first, second = [n for n in plan.nodes if n.stage == "ppo"]
+    run_node(*_payload(first, Store(store)))
+    assert cli(store, "publish", str(path))[0] == 0
+    curve = tmp_path / "out" / "runs" / f"{plan.compares['push'].id[:12]}.csv"
+    assert {r.seed for r in read_runs(curve)} == {0}
+    for a in Store(store).artifacts("ppo"):  # a new machine: the first run's store is gone
+        shutil.rmtree(a.path)
+    run_node(*_payload(second, Store(store)))
+    assert cli(store, "publish", str(path))[0] == 0
+    assert {r.seed for r in read_runs(curve)} == {0, 1}

@@ -158,22 +158,38 @@ def geometry_rows(plan: Plan, store: Store) -> list[dict[str, Any]]:
     ]
 
 
+def _built_runs(node: Node, store: Store) -> list[compare.Run]:
+    """The runs of a compare node that is not built yet, as compare would read them: those of
+    its ppo inputs that the store holds, with their lineage."""
+    inputs: dict[str, Path] = {}
+    for slot, run in node.inputs.items():
+        if (a := store.find("ppo", run.id)) is not None:
+            inputs[slot] = a.path
+            inputs |= {f"{slot}.{k}": up.path for k, up in store.lineage(a).items()}
+    return compare.load_runs(inputs) if inputs else []
+
+
 def publish(plan: Plan, store: Store, out: Path) -> list[str]:
     """The study's published record in `out`: this store's runs as the curve file
     runs/<compare id>.csv (with each run's lineage; rewritten whole, so publishing again
-    changes nothing), then the figures and tables of every curve file the experiment names
-    (`[publish] curves`, earlier stores' runs) pooled with it, this store's runs replacing
-    theirs; the representation and mask-perturbation data files (representation.csv,
-    mask-perturbation.csv) with this store's rows, and the markdown tables drawn from them.
+    changes nothing; while the compare is not built, the runs built so far join the file's),
+    then the figures and tables of every curve file the experiment names (`[publish] curves`,
+    earlier stores' runs) pooled with it, this store's runs replacing theirs; the data files
+    (representation, mask perturbation, shape splits, reports per split) with this store's
+    rows, and the markdown tables and split curves drawn from them.
     -> one line per run replaced."""
     out.mkdir(parents=True, exist_ok=True)
     mine: list[Path] = []
     runs: list[compare.Run] = []
     for node in plan.compares.values():
-        if (a := store.find("compare", node.id)) is None:
-            continue
-        found = compare.read_runs(a.path / "runs.csv")
         path = out / "runs" / f"{node.id[:12]}.csv"
+        if (a := store.find("compare", node.id)) is not None:
+            found = compare.read_runs(a.path / "runs.csv")
+        elif built := _built_runs(node, store):
+            # a study part way: the runs built so far, added to what earlier stores wrote there
+            found = compare.pool([path] if path.exists() else [], built)[0]
+        else:
+            continue
         path.parent.mkdir(exist_ok=True)
         compare.write_runs(path, found)
         mine.append(path)
