@@ -416,14 +416,18 @@ def test_state_runs_are_single_shape_where_the_file_says_and_pose_always() -> No
     assert shapes("paper-single-shape") == {"keypoints": {True}, "pose": {True}}
 
 
-def test_the_runner_takes_the_deepest_ready_node_first() -> None:
-    """A finished run's evaluations come before the next run; parents always first."""
-    from nerfrl.experiment.execute import ordered
+def test_the_runner_takes_the_deepest_ready_node_first(tmp_path: Path) -> None:
+    """A finished run's evaluations come before the next run; parents always first; a node
+    another process is building goes last."""
+    from nerfrl.experiment.execute import ready_in_order
 
     raw = {"envs": ["door"], "methods": ["comp+image", "keypoints"], "seeds": [0, 1]}
     plan = expand(Experiment.from_dict({**raw, "preset": "tiny", "eval_shapes": ["test"]}))
-    order = ordered(plan.nodes)
-    assert sorted(n.id for n in order) == sorted(n.id for n in plan.nodes)
+    store = Store(tmp_path)
+    rest, order = list(plan.nodes), []
+    while rest:
+        order.append(ready_in_order(rest, store)[0])
+        rest.remove(order[-1])
     seen: set[str] = set()
     for n in order:
         assert all(p.id in seen for p in n.inputs.values())
@@ -432,6 +436,12 @@ def test_the_runner_takes_the_deepest_ready_node_first() -> None:
     first_eval = stages_.index("eval")
     assert first_eval < len(stages_) - 1 - stages_[::-1].index("ppo")  # before the last run
     assert order[first_eval].inputs["policy"] is order[first_eval - 1]  # right after its run
+    states = [n for n in plan.nodes if n.stage == "ppo" and n.method == "keypoints"]
+    assert ready_in_order(states, store)[0] is states[0]
+    with store.lock(states[0].id):  # as another process's build holds it
+        assert store.building(states[0].id)
+        assert ready_in_order(states, store) == [states[1], states[0]]
+    assert not store.building(states[0].id)
 
 
 def test_only_keeps_the_named_rows_with_a_compare_of_their_own(tmp_path: Path) -> None:

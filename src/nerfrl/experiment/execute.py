@@ -9,7 +9,7 @@ import re
 import subprocess
 import sys
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Collection
 from concurrent.futures import FIRST_COMPLETED, Future, ThreadPoolExecutor, wait
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -159,22 +159,15 @@ DEPTH = {"collect": 0, "pretrain": 1, "freeze": 2, "render": 3, "ppo": 3, "eval"
 """How far down the stage graph a stage is: of the nodes ready to run, the deepest go first."""
 
 
-def _priority(n: Node) -> int:
-    return -DEPTH.get(n.stage, 0)
-
-
-def ordered(todo: list[Node]) -> list[Node]:
-    """`todo` in the order the runner takes it: parents first, and of the nodes whose parents
-    are done, the deepest stage first (plan order among equals), so that a finished run's
-    evaluations come before the next run and a study stopped early leaves whole chains."""
-    pending, out = list(todo), []
-    while pending:
-        waiting = {n.id for n in pending}
-        ready = [n for n in pending if all(p.id not in waiting for p in n.inputs.values())]
-        nxt = min(ready, key=_priority)  # min keeps the first of equals
-        out.append(nxt)
-        pending.remove(nxt)
-    return out
+def ready_in_order(pending: list[Node], store: Store, busy: Collection[str] = ()) -> list[Node]:
+    """The nodes of `pending` whose parents are neither pending nor `busy` (running here), in
+    the order the runner takes them: those another process is building last (a second
+    `nerfrl run` on the store shares the work), then the deepest stage first, plan order among
+    equals; so a finished run's evaluations come before the next run, and a study stopped
+    early leaves whole chains."""
+    waiting = {n.id for n in pending} | set(busy)
+    ready = [n for n in pending if all(p.id not in waiting for p in n.inputs.values())]
+    return sorted(ready, key=lambda n: (store.building(n.id), -DEPTH.get(n.stage, 0)))
 
 
 def _execute_local(
@@ -186,7 +179,10 @@ def _execute_local(
     cores: list[int] | None = None,
 ) -> None:
     if jobs <= 1 and cores is None:
-        for n in ordered(todo):
+        rest = list(todo)
+        while rest:
+            n = ready_in_order(rest, store)[0]
+            rest.remove(n)
             run_node(*_payload(n, store))
             if on_done:
                 on_done(n, False)
@@ -197,14 +193,7 @@ def _execute_local(
     with ThreadPoolExecutor(max_workers=jobs) as pool:
         while pending or running:
             busy = {j.node.id for j in running.values()}
-            ready = sorted(
-                (
-                    n
-                    for n in pending.values()
-                    if all(p.id not in pending and p.id not in busy for p in n.inputs.values())
-                ),
-                key=_priority,
-            )
+            ready = ready_in_order(list(pending.values()), store, busy)
             for n in ready[: jobs - len(running)]:
                 del pending[n.id]
                 job = Job(n, free.pop(0) if cores is not None else None)
