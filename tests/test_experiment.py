@@ -478,3 +478,23 @@ def test_publishing_part_way_keeps_the_runs_built_so_far(tmp_path: Path) -> None
     run_node(*_payload(second, Store(store)))
     assert cli(store, "publish", str(path))[0] == 0
     assert {r.seed for r in read_runs(curve)} == {0, 1}
+
+
+def test_a_node_built_by_another_run_meanwhile_is_taken_as_reused(tmp_path: Path) -> None:
+    from nerfrl.experiment import execute, run_node
+    from nerfrl.experiment.execute import _payload
+
+    store = Store(tmp_path / "store")
+    (tmp_path / "store").mkdir()
+    plan = load_plan(_write(tmp_path, {**STATE_ONLY, "methods": ["keypoints"], "seeds": [0, 1]}))
+    other = [n for n in plan.nodes if n.stage == "ppo"][1]
+    done: list[tuple[str, bool]] = []
+
+    def on_done(n, reused: bool) -> None:  # noqa: ANN001
+        done.append((n.id, reused))
+        if len(done) == 1:  # the other run finishes seed 1 while this one runs seed 0
+            run_node(*_payload(other, store))
+
+    execute(plan, store, on_done=on_done)
+    assert (other.id, True) in done and (other.id, False) not in done
+    assert all(store.find(n.stage, n.id) for n in plan.nodes)

@@ -178,20 +178,30 @@ def _execute_local(
     on_status: StatusFn | None = None,
     cores: list[int] | None = None,
 ) -> None:
+    def built_elsewhere(pending: dict[str, Node]) -> None:
+        """Drop the nodes another process has built meanwhile: their children are ready."""
+        for n in [n for n in pending.values() if store.find(n.stage, n.id) is not None]:
+            del pending[n.id]
+            if on_done:
+                on_done(n, True)
+
+    pending = {n.id: n for n in todo}
     if jobs <= 1 and cores is None:
-        rest = list(todo)
-        while rest:
-            n = ready_in_order(rest, store)[0]
-            rest.remove(n)
+        while pending:
+            built_elsewhere(pending)
+            if not pending:
+                break
+            n = ready_in_order(list(pending.values()), store)[0]
+            del pending[n.id]
             run_node(*_payload(n, store))
             if on_done:
                 on_done(n, False)
         return
-    pending = {n.id: n for n in todo}
     running: dict[Future[str], Job] = {}
     free = list(cores) if cores is not None else []
     with ThreadPoolExecutor(max_workers=jobs) as pool:
         while pending or running:
+            built_elsewhere(pending)
             busy = {j.node.id for j in running.values()}
             ready = ready_in_order(list(pending.values()), store, busy)
             for n in ready[: jobs - len(running)]:
