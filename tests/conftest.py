@@ -89,6 +89,7 @@ def chain(tmp_path_factory: pytest.TempPathFactory) -> dict[str, str]:
     meshed = cli(
         store, "render", pre[:8], "--no-orbit", "--mesh", "--mesh-res", "16", "--geometry", "2"
     )
+    reported = cli(store, "render", pre[:8], "--data", data[:8], "--report", "4", "--no-orbit")
     policy = cli(store, "ppo", "--encoder", frozen[:8], *PPO)
     evaluated = cli(store, "eval", "--policy", policy[:8], "--episodes", "2", "--video", "1")
     state = cli(store, "ppo", "--state", "keypoints", "--env", "push", *PPO)
@@ -100,6 +101,7 @@ def chain(tmp_path_factory: pytest.TempPathFactory) -> dict[str, str]:
         "freeze": frozen,
         "render": rendered,
         "mesh": meshed,
+        "report": reported,
         "ppo": policy,
         "eval": evaluated,
         "state": state,

@@ -47,6 +47,12 @@ def test_every_stage_through_the_cli(chain: dict[str, str]) -> None:
     geometry = json.loads((meshed.path / "geometry.json").read_text())
     assert len(geometry["samples"]) == 2 and 0 <= geometry["iou_mean"] <= 1
     assert (meshed.path / "mesh.png").is_file()
+    reported = s.find("render", chain["report"])
+    assert reported.manifest["inputs"] == {"pretrain": chain["pretrain"], "data": chain["collect"]}
+    assert (
+        json.loads((reported.path / "report.json").read_text())["psnr_region_gain"]
+        == (reported.manifest["metrics"]["psnr_region_gain"])
+    )
     gifs = list(s.find("eval", chain["eval"]).path.glob("videos/*.gif"))
     assert gifs
     with Image.open(gifs[0]) as gif:  # 4 views side by side, above the NeRF reconstruction

@@ -149,3 +149,15 @@ def test_representation_rows_render_and_join_the_summary(tmp_path: Path) -> None
     lines = tables.joined_md(summary, [row], [100]).splitlines()
     assert lines[2] == "| NeRF-RL comp.+image | 2 | +4.2 dB | 0.70 | 0.90 [0.80, 1.00] | 0.50 |"
     assert lines[3] == "| Keypoints | 2 | - | - | - | 0.25 |"
+
+
+def test_the_report_table_puts_each_encoder_s_train_and_test_shapes_side_by_side() -> None:
+    base = {"encoder": "E", "checkpoint": "best", "psnr": "23.0 (17.0)", "full_psnr": "26.0"}
+    rows = [
+        {**base, "shapes": "train", "gain": "+6.0", "iou": "0.43", "probes": "0.70"},
+        {**base, "shapes": "test", "gain": "+5.5", "iou": "0.48", "probes": "0.61"},
+    ]
+    line = tables.report_md(rows).splitlines()[2]
+    assert line == (
+        "| E | best | 23.0 (17.0) / 23.0 (17.0) | +6.0 / +5.5 | 0.43 / 0.48 | 0.70 / 0.61 |"
+    )

@@ -237,7 +237,7 @@ def publish(plan: Plan, store: Store, out: Path) -> list[str]:
             any(n.stage == "render" and n.cfg.report for n in plan.nodes),
             lambda: tables.report_rows(plan, store),
             tables.REPORTS,
-            ("encoder", "shapes"),
+            ("encoder", "checkpoint", "shapes"),
             tables.report_md,
         ),
     ]

@@ -334,6 +334,7 @@ def split_curves(
 # ---- the representation on each shape split -----------------------------------------------------
 REPORTS = (
     "encoder",
+    "checkpoint",
     "shapes",
     "psnr",
     "gain",
@@ -357,7 +358,13 @@ def report_rows(plan: Plan, store: Store) -> list[dict[str, Any]]:
         a = store.find("render", n.id)
         pre = n.inputs["pretrain"]
         frz = next(
-            (f for f in plan.nodes if f.stage == "freeze" and f.inputs.get("pretrain") is pre),
+            (
+                f
+                for f in plan.nodes
+                if f.stage == "freeze"
+                and f.inputs.get("pretrain") is pre
+                and f.cfg.checkpoint == n.cfg.checkpoint
+            ),
             None,
         )
         f = None if frz is None else store.find("freeze", frz.id)
@@ -371,6 +378,7 @@ def report_rows(plan: Plan, store: Store) -> list[dict[str, Any]]:
         rows.append(
             {
                 "encoder": _names(store.find("pretrain", pre.id).manifest["params"])[0],
+                "checkpoint": n.cfg.checkpoint,
                 "shapes": data.cfg.shapes,
                 "psnr": f"{m['psnr_region']:.1f} ({m['mean_psnr_region']:.1f})",
                 "gain": f"{m['psnr_region_gain']:+.1f}",
@@ -386,8 +394,22 @@ def report_rows(plan: Plan, store: Store) -> list[dict[str, Any]]:
 
 
 def report_md(rows: list[dict[str, str]]) -> str:
-    head = (
-        "| encoder | shapes | loss-region PSNR (mean image) | gain | full PSNR | geometry IoU "
-        "| probes (mlp R^2 mean) |\n| --- | --- | --- | --- | --- | --- | --- |\n"
-    )
-    return head + "".join("| " + " | ".join(r[c] for c in REPORTS[:7]) + " |\n" for r in rows)
+    """One line per encoder and checkpoint, each number on train shapes (its own data's
+    held-out episodes) beside the same on test shapes (data it never saw)."""
+    by: dict[tuple[str, str], dict[str, dict[str, str]]] = {}
+    for r in rows:
+        by.setdefault((r["encoder"], r["checkpoint"]), {})[r["shapes"]] = r
+    cols = (("psnr", "loss-region PSNR (mean image)"), ("gain", "gain"), ("iou", "geometry IoU"))
+    cols += (("probes", "probes (mlp R^2 mean)"),)
+    lines = [
+        "| encoder | checkpoint | "
+        + " | ".join(f"{h}: train / test shapes" for _, h in cols)
+        + " |",
+        "| --- " * (2 + len(cols)) + "|",
+    ]
+    for (encoder, ckpt), sides in by.items():
+        cells = [
+            " / ".join(sides.get(s, {}).get(c, "-") for s in ("train", "test")) for c, _ in cols
+        ]
+        lines.append(f"| {encoder} | {ckpt} | " + " | ".join(cells) + " |")
+    return "\n".join(lines) + "\n"

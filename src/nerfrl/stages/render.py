@@ -196,8 +196,7 @@ def run(cfg: Config, inputs: dict[str, Path], out_dir: Path) -> dict:
         from nerfrl.models.report import Reporter
 
         train, val = held_out(ds, pre, other)
-        geometry = cfg.geometry if dec.has_field else 0
-        reporter = Reporter(ds, train, val, samples=cfg.report, geometry=geometry)
+        reporter = Reporter(ds, train, val, samples=cfg.report, geometry=cfg.geometry)
         report = reporter(model, device, probes=False)
         (out_dir / "report.json").write_text(json.dumps(report, indent=1))
         metrics |= {k: report[k] for k in REPORTED if k in report}
