@@ -49,10 +49,9 @@ def test_every_stage_through_the_cli(chain: dict[str, str]) -> None:
     assert (meshed.path / "mesh.png").is_file()
     reported = s.find("render", chain["report"])
     assert reported.manifest["inputs"] == {"pretrain": chain["pretrain"], "data": chain["collect"]}
-    assert (
-        json.loads((reported.path / "report.json").read_text())["psnr_region_gain"]
-        == (reported.manifest["metrics"]["psnr_region_gain"])
-    )
+    gain = json.loads((reported.path / "report.json").read_text())["psnr_region_gain"]
+    assert reported.manifest["metrics"]["report_psnr_region_gain"] == gain
+    assert "iou_mean" not in reported.manifest["metrics"]  # a mesh's geometry, not the report's
     gifs = list(s.find("eval", chain["eval"]).path.glob("videos/*.gif"))
     assert gifs
     with Image.open(gifs[0]) as gif:  # 4 views side by side, above the NeRF reconstruction

@@ -141,11 +141,11 @@ def test_render_reports_on_a_dataset_the_encoder_never_saw(
         (tmp_path / name).mkdir()
         out[name] = render.run(cfg, inputs, tmp_path / name)
         report = json.loads((tmp_path / name / "report.json").read_text())
-        assert out[name]["psnr_region_gain"] == pytest.approx(
+        assert out[name]["report_psnr_region_gain"] == pytest.approx(
             report["psnr_region"] - report["mean_psnr_region"]
         )
         assert not any("r2" in k for k in report)  # probes are freeze's: fit and test disjoint
-    assert out["own"]["psnr_region"] != out["other"]["psnr_region"]
+    assert out["own"]["report_psnr_region"] != out["other"]["report_psnr_region"]
 
 
 def test_render_draws_a_decoder_without_a_field_only_at_the_input_views(
@@ -161,7 +161,8 @@ def test_render_draws_a_decoder_without_a_field_only_at_the_input_views(
         render.check(render.Config(), lineage(pre))
     (tmp_path / "r").mkdir()
     metrics = render.run(render.Config(orbit=False, report=2), lineage(pre), tmp_path / "r")
-    assert metrics["frames"] == 0 and "psnr_region_gain" in metrics and "iou_mean" not in metrics
+    assert metrics["frames"] == 0 and "report_psnr_region_gain" in metrics
+    assert not any("iou" in k for k in metrics)
 
 
 def test_orbit_starts_at_the_first_camera() -> None:

@@ -199,12 +199,13 @@ def run(cfg: Config, inputs: dict[str, Path], out_dir: Path) -> dict:
         reporter = Reporter(ds, train, val, samples=cfg.report, geometry=cfg.geometry)
         report = reporter(model, device, probes=False)
         (out_dir / "report.json").write_text(json.dumps(report, indent=1))
-        metrics |= {k: report[k] for k in REPORTED if k in report}
+        metrics |= {f"report_{k}": report[k] for k in REPORTED if k in report}
     return metrics
 
 
 REPORTED = ("psnr_region", "mean_psnr_region", "psnr_region_gain", "psnr_full", "iou_mean")
-"""The report's numbers a render artifact's metrics repeat (report.json holds them all)."""
+"""The report's numbers a render artifact's metrics repeat as report_<name> (report.json holds
+them all; a mesh's geometry keeps the unprefixed names)."""
 
 
 def meshes(cfg: Config, decoder, encoder, ds, pre: Path, out_dir: Path, other: bool) -> dict:  # noqa: ANN001
