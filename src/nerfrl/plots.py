@@ -146,6 +146,8 @@ def plot_splits(
     fig, axes = plt.subplots(
         1, n, figsize=(3.2 * n, 3.2), sharey=True, squeeze=False, constrained_layout=True
     )
+    from matplotlib.ticker import FuncFormatter
+
     for ax, (method, splits) in zip(axes[0], curves.items(), strict=True):
         for (split, seeds), col in zip(splits.items(), ("tab:blue", "tab:red"), strict=False):
             grid = sorted({int(s) for steps, _ in seeds.values() for s in steps})
@@ -154,10 +156,11 @@ def plot_splits(
                 ax.plot(steps, success, color=col, lw=0.6, alpha=0.4)
             ax.plot(grid, np.mean(rows, 0), color=col, lw=1.8, label=f"{split} (n={len(rows)})")
         ax.set(title=method, xlabel="environment steps", ylim=(-0.02, 1.02))
-        ax.title.set_fontsize(9)
+        ax.xaxis.set_major_formatter(FuncFormatter(lambda x, _: f"{x / 1000:g}k" if x else "0"))
+        ax.title.set_fontsize(8)
         ax.grid(alpha=0.3)
-        ax.legend(fontsize=7, title="mean; thin: each seed", title_fontsize=7)
     axes[0][0].set_ylabel("success rate")
+    axes[0][0].legend(fontsize=7, title="mean; thin: each seed", title_fontsize=7, loc="upper left")
     fig.suptitle(title)
     paths = [stem.with_suffix(s) for s in (".png", ".svg")]
     for p in paths:

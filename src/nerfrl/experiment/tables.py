@@ -18,6 +18,7 @@ from typing import Any
 from nerfrl.experiment.plan import Plan
 from nerfrl.names import STANDARDISED, method_label, other_width, variant_label
 from nerfrl.stages.compare import label as run_label
+from nerfrl.stages.compare import method_order
 from nerfrl.store import Store
 
 REPRESENTATION = (
@@ -328,7 +329,7 @@ def split_curves(
             np.array(steps),
             np.array(success),
         )
-    return out
+    return {m: out[m] for m in method_order(set(out))}
 
 
 # ---- the representation on each shape split -----------------------------------------------------
