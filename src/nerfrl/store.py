@@ -256,15 +256,7 @@ class Store:
     def building(self, id: str) -> bool:
         """Whether another process (or another open of the lock here) is building `id` now."""
         path = self.locks / f"{id}.lock"
-        if not path.exists():
-            return False
-        with path.open("a") as f:
-            try:
-                fcntl.flock(f, fcntl.LOCK_EX | fcntl.LOCK_NB)
-            except BlockingIOError:
-                return True
-            fcntl.flock(f, fcntl.LOCK_UN)
-            return False
+        return path.exists() and not _lock_is_free(path)
 
     def build(
         self,

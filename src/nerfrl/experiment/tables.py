@@ -356,7 +356,8 @@ def report_rows(plan: Plan, store: Store) -> list[dict[str, Any]]:
     of the encoder's data, or the probe dataset) of the freeze of the same pretrain."""
     rows = []
     for n in (n for n in plan.nodes if n.stage == "render" and n.cfg.report):
-        a = store.find("render", n.id)
+        if (a := store.find("render", n.id)) is None:
+            continue
         pre = n.inputs["pretrain"]
         frz = next(
             (
@@ -369,8 +370,6 @@ def report_rows(plan: Plan, store: Store) -> list[dict[str, Any]]:
             None,
         )
         f = None if frz is None else store.find("freeze", frz.id)
-        if a is None:
-            continue
         m = a.manifest["metrics"]
         other = "data" in n.inputs
         data = n.inputs["data"] if other else pre.inputs["data"]
