@@ -134,6 +134,7 @@ def test_demo_at_an_even_smaller_size_runs_end_to_end_and_then_reuses(tmp_path: 
     o, e = io.StringIO(), io.StringIO()
     with redirect_stdout(o), redirect_stderr(e):
         assert main(["--store", str(store), "run", str(path)]) == 0, e.getvalue()
+    assert "expected: about" in e.getvalue() and "ran in" in e.getvalue()  # timed first
     plan = expand(Experiment.load(path))
     s = Store(store)
     assert {n.id for n in plan.nodes} <= {a.id for a in s.artifacts()}

@@ -222,7 +222,7 @@ def test_resume_after_kill_reuses_finished_and_recomputes_half_done(tmp_path: Pa
     path = _write(tmp_path, {**STATE_ONLY, "seeds": [0, 1]})
     env = {**os.environ, "MUJOCO_GL": os.environ.get("MUJOCO_GL", "egl")}
     proc = subprocess.Popen(
-        [sys.executable, "-m", "nerfrl", "--store", str(store), "run", str(path)],
+        [sys.executable, "-m", "nerfrl", "--store", str(store), "run", str(path), "--no-estimate"],
         stdout=subprocess.DEVNULL,
         stderr=subprocess.DEVNULL,
         env=env,
@@ -234,7 +234,7 @@ def test_resume_after_kill_reuses_finished_and_recomputes_half_done(tmp_path: Pa
     proc.wait()
     first = {a.id for a in Store(store).artifacts()}
     assert first, "nothing finished before the kill"
-    code, _, err = cli(store, "run", str(path))
+    code, _, err = cli(store, "run", str(path), "--no-estimate")
     assert code == 0, err
     plan = expand(Experiment.load(path))
     final = {a.id for a in Store(store).artifacts()}
@@ -255,7 +255,7 @@ def test_local_jobs_and_ray_executors_give_identical_artifacts(
     for name, args in {"serial": [], "jobs": ["--jobs", "2"], "ray": ["--executor", "ray"]}.items():
         store = tmp_path / name
         store.mkdir()
-        code, _, err = cli(store, "run", str(path), *args)
+        code, _, err = cli(store, "run", str(path), "--no-estimate", *args)
         assert code == 0, err
         ids[name] = sorted((a.stage, a.id) for a in Store(store).artifacts())
         curves = sorted(Store(store).root.glob("ppo/*/curve.json"))

@@ -405,9 +405,18 @@ def run_experiment(
     executor: Annotated[str, typer.Option(help="local or ray.")] = "local",
     address: Annotated[str | None, typer.Option(help="Ray cluster address.")] = None,
     only: OnlyOpt = None,
+    estimate: Annotated[
+        bool,
+        typer.Option(
+            "--estimate/--no-estimate",
+            help="First time this machine for a few seconds and print the expected duration.",
+        ),
+    ] = True,
 ) -> None:
     """Run an experiment file: plan the stage graph, compute only what the store lacks, then
     publish its curve file, figures and tables where the file's [publish] table says."""
+    import time
+
     from nerfrl import experiment
 
     if executor not in ("local", "ray"):
@@ -428,7 +437,23 @@ def run_experiment(
                 out.print("  " + line, markup=False)
         return
     before = plan.status(store)
+    expected = None
+    if estimate and executor == "local" and not state.quiet and not all(before.values()):
+        e = experiment.estimate(plan, store, jobs, pin)
+        expected = e.seconds
+        _say(
+            f"expected: about {_minutes(e.seconds)} on this machine's "
+            f"{len(os.sched_getaffinity(0))} cores (fp32 matmul {e.gflops:.0f} GFLOP/s; "
+            f"timed in {e.spent:.0f} s)"
+        )
+    t0 = time.monotonic()
     _execute(plan, store, jobs, executor, address, pin)
+    if not all(before.values()):
+        took = time.monotonic() - t0
+        _say(
+            f"ran in {_minutes(took)}"
+            + (f" (expected {_minutes(expected)})" if expected is not None else "")
+        )
     for table in experiment.result_tables(plan, store):
         out.print(table)
     from nerfrl import page
@@ -454,6 +479,10 @@ def publish_(
     if out_dir is None and not plan.experiment.publish_out:
         raise ConfigError(f"{file} has no [publish] out; give --out DIR")
     _publish(plan, _store(), out_dir)
+
+
+def _minutes(seconds: float) -> str:
+    return f"{seconds / 60:.1f} min" if seconds >= 60 else f"{seconds:.0f} s"
 
 
 def _publish(plan: Any, store: Store, out_dir: Path | None) -> None:

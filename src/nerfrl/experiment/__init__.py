@@ -9,9 +9,11 @@ running the plan only computes what the store lacks, so an interrupted run resum
   spec      what a file may say (keys, types, checks)
   plan      the file -> the graph of nodes
   execute   the graph -> artifacts (one process per job, optionally pinned; or Ray)
+  estimate  the graph -> its expected duration on this machine, from a few seconds of timing
   results   the terminal tables and the published study (curve files, tables, figures)
 """
 
+from nerfrl.experiment.estimate import estimate
 from nerfrl.experiment.execute import STATUS_SECONDS, Job, cores_for, execute, run_node
 from nerfrl.experiment.plan import Node, Plan, expand, load_plan
 from nerfrl.experiment.results import (
@@ -32,6 +34,7 @@ __all__ = [
     "Plan",
     "cores_for",
     "encoder_rows",
+    "estimate",
     "execute",
     "expand",
     "geometry_rows",

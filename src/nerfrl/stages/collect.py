@@ -98,7 +98,8 @@ PRESETS: dict[str, dict[str, dict[str, Any]]] = {
 Job = tuple[dict[str, Any], int, int]  # (config as a dict, shard index, samples)
 
 
-def _make_env(cfg: Config):
+def make_env(cfg: Config):
+    """The environment a collect of `cfg` renders its samples with."""
     from nerfrl.envs import make
 
     return make(
@@ -119,7 +120,7 @@ def _shard(job: Job) -> dict[str, np.ndarray]:
 
     cfg_dict, index, count = job
     cfg = Config(**cfg_dict)
-    env = _make_env(cfg)
+    env = make_env(cfg)
     rng = np.random.default_rng([cfg.seed, index])
     env.reset(seed=int(rng.integers(2**31)))
     rows: dict[str, list[np.ndarray]] = {}

@@ -1,0 +1,361 @@
+"""How long a plan will take on this machine, from a few seconds of measurement.
+
+Each node's work is counted from its config in units it repeats (an environment step, with or
+without rendering; an encoder forward; a pretrain optimiser step; a representation report; a
+PPO minibatch), each unit is timed here on one thread, and the nodes are laid out on the run's
+cores in the runner's order. Work that takes seconds whatever the size (process start, compare,
+render, the page) is not counted, nor a report's meshes.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from nerfrl.experiment.execute import ready_in_order
+from nerfrl.experiment.plan import Node, Plan
+from nerfrl.store import Store
+
+PILOT_SAMPLES = 12
+"""Observations rendered for the pilot dataset that pretrain steps and reports are timed on."""
+
+
+def timed(fn: Callable[[], Any], repeats: int = 3, warm: bool = True) -> float:
+    """Seconds of one call of `fn`, the fastest of `repeats` (after a warm-up call)."""
+    if warm:
+        fn()
+    best = math.inf
+    for _ in range(repeats):
+        t = time.perf_counter()
+        fn()
+        best = min(best, time.perf_counter() - t)
+    return best
+
+
+@dataclass
+class Work:
+    """A node's expected cost on one core: `serial` seconds, plus `parallel` seconds that up to
+    `width` cores share (PPO's environment workers, pretrain's torch threads)."""
+
+    serial: float = 0.0
+    parallel: float = 0.0
+    width: int = 1
+
+    def seconds(self, cores: float) -> float:
+        return self.serial + self.parallel / max(1.0, min(float(self.width), cores))
+
+
+@dataclass
+class Meter:
+    """Unit costs measured on this machine, each once per distinct setting."""
+
+    cache: dict[tuple, float] = field(default_factory=dict)
+    spent: float = 0.0
+
+    def _once(self, key: tuple, measure: Callable[[], float]) -> float:
+        if key not in self.cache:
+            from nerfrl.rl.ppo import one_torch_thread
+
+            t = time.perf_counter()
+            with one_torch_thread():
+                self.cache[key] = measure()
+            self.spent += time.perf_counter() - t
+        return self.cache[key]
+
+    def env_step(self, env: str, kwargs: dict[str, Any], keys: tuple[str, ...]) -> float:
+        """Seconds of one environment step observing `keys` (rendering only for images)."""
+
+        def measure() -> float:
+            import nerfrl.envs
+
+            e = nerfrl.envs.make(env, observe=keys, **kwargs)
+            e.reset(seed=0)
+            rng = np.random.default_rng(0)
+
+            def step() -> None:
+                if e.step(rng.uniform(-1, 1, e.action_space.shape))[2]:
+                    e.reset()
+
+            try:
+                return timed(lambda: [step() for _ in range(10)]) / 10
+            finally:
+                e.close()
+
+        return self._once(("step", env, tuple(sorted(kwargs.items())), keys), measure)
+
+    def pilot(self, data: Node) -> Any:
+        """A small in-memory dataset of `data`'s env rendered as its collect would."""
+        import nerfrl.envs
+        from nerfrl.models.data import Dataset, DataSpec
+        from nerfrl.stages.collect import make_env
+
+        c = data.cfg
+        e = make_env(c)
+        obs = [e.reset(seed=i)[0] for i in range(PILOT_SAMPLES)]
+        e.close()
+        cls = nerfrl.envs.ENVS[c.env]
+        spec = DataSpec(
+            c.env,
+            tuple(cls.objects),
+            c.views,
+            c.size,
+            tuple(tuple(w) for w in cls.workspace),  # type: ignore[arg-type]
+            c.perturbed_views,
+            PILOT_SAMPLES,
+        )
+        stack = {k: np.stack([o[k] for o in obs]) for k in obs[0]}
+        extra = {k: v for k, v in stack.items() if k.startswith("perturbed_")}
+        return Dataset(
+            spec,
+            stack["images"],
+            stack["masks"],
+            stack["cameras"].astype(np.float32),
+            np.arange(PILOT_SAMPLES),
+            **extra,
+            keypoints=stack["keypoints"],
+            state=stack["state"],
+        )
+
+    def pretrain(self, node: Node) -> tuple[float, float, float]:
+        """(optimiser step, report without probes, encoder forward per observation in batches)
+        in seconds, for the pretrain `node`."""
+        key = ("pretrain", node.id)
+        if key not in self.cache:
+
+            def measure() -> float:
+                import torch
+
+                from nerfrl.models.build import build_model
+                from nerfrl.models.data import to_batch
+                from nerfrl.models.report import Reporter
+
+                cfg = node.cfg
+                ds = self.pilot(node.inputs["data"])
+                torch.manual_seed(0)
+                model = build_model(cfg, ds.spec)
+                opt = torch.optim.Adam(model.parameters(), lr=cfg.lr)
+                batch = to_batch(ds, np.arange(min(cfg.batch, PILOT_SAMPLES)))
+
+                def step() -> None:
+                    loss, _ = model.loss(batch)
+                    opt.zero_grad(set_to_none=True)
+                    loss.backward()
+                    opt.step()
+
+                self.cache[("pretrain-step", node.id)] = timed(step, repeats=1)
+                half = np.arange(PILOT_SAMPLES // 2)
+                reporter = Reporter(ds, half, half + len(half), samples=len(half))
+                per = cfg.val_samples / len(half)
+                report = timed(lambda: reporter(model, probes=False), 1, warm=False) * per
+                self.cache[("pretrain-report", node.id)] = report
+                model.eval()
+                full = to_batch(ds, np.arange(PILOT_SAMPLES))
+                with torch.no_grad():
+                    enc = timed(lambda: model.encoder(full.images, full.masks, full.cameras), 2)
+                return enc / PILOT_SAMPLES
+
+            self._once(key, measure)
+        return (
+            self.cache[("pretrain-step", node.id)],
+            self.cache[("pretrain-report", node.id)],
+            self.cache[key],
+        )
+
+    def encode_one(self, pretrain: Node) -> tuple[float, int]:
+        """(seconds of a frozen encoder's forward on one observation, as PPO's workers run it;
+        its latent's size)."""
+
+        def measure() -> float:
+            import torch
+
+            from nerfrl.models.build import build_encoder, encoder_kwargs
+
+            ds = self.pilot(pretrain.inputs["data"])
+            enc = build_encoder(pretrain.cfg.encoder, encoder_kwargs(pretrain.cfg, ds.spec)).eval()
+            self.cache[("latent", pretrain.id)] = float(enc.m_lat * enc.k)
+            img = torch.from_numpy(ds.images[:1]).float() / 255
+            msk, cam = torch.from_numpy(ds.masks[:1]).float(), torch.from_numpy(ds.cameras[:1])
+            with torch.no_grad():
+                return timed(lambda: enc(img, msk, cam), repeats=5)
+
+        seconds = self._once(("encode", pretrain.id), measure)
+        return seconds, int(self.cache[("latent", pretrain.id)])
+
+    def probes(self, fit: int, test: int, dim: int, objects: int) -> float:
+        """Seconds of the report's probes: every probe on every object's latent."""
+
+        def measure() -> float:
+            from nerfrl.models.report import PROBES
+
+            rng = np.random.default_rng(0)
+            x, xt, y = (
+                rng.normal(size=(fit, dim)),
+                rng.normal(size=(test, dim)),
+                rng.normal(size=(fit, 3)),
+            )
+            return sum(timed(lambda f=f: f(x, y, xt), 1, warm=False) for f in PROBES.values())
+
+        return objects * self._once(("probes", fit, test, dim), measure)
+
+    def ppo_update(self, dim: int, env: str, batch_size: int) -> float:
+        """Seconds of one PPO minibatch (SB3's MlpPolicy on `dim` features)."""
+
+        def measure() -> float:
+            import gymnasium as gym
+            import torch
+            from stable_baselines3.common.policies import ActorCriticPolicy
+
+            import nerfrl.envs
+
+            made = nerfrl.envs.make(env, observe=("state",))
+            act = made.action_space
+            made.close()
+            obs_space = gym.spaces.Box(-np.inf, np.inf, (dim,), np.float32)
+            policy = ActorCriticPolicy(obs_space, act, lambda _: 3e-4)
+            obs = torch.randn(batch_size, dim)
+            actions = torch.from_numpy(np.stack([act.sample() for _ in range(batch_size)]))
+
+            def minibatch() -> None:
+                values, log_prob, entropy = policy.evaluate_actions(obs, actions)
+                loss = (
+                    values.mean() + log_prob.mean() + (entropy.mean() if entropy is not None else 0)
+                )
+                policy.optimizer.zero_grad()
+                loss.backward()
+                policy.optimizer.step()
+
+            return timed(lambda: [minibatch() for _ in range(10)], repeats=1) / 10
+
+        return self._once(("update", dim, env, batch_size), measure)
+
+
+def _pretrain_of(node: Node) -> Node | None:
+    """The pretrain node behind a ppo or eval node's encoder (None for state inputs)."""
+    while node.stage != "pretrain":
+        nxt = node.inputs.get("encoder") or node.inputs.get("policy") or node.inputs.get("pretrain")
+        if nxt is None:
+            return None
+        node = nxt
+    return node
+
+
+def work_of(node: Node, meter: Meter) -> Work:
+    """The node's expected cost (see the module doc for what is counted)."""
+    import nerfrl.envs
+    from nerfrl.models.train import checkpoint_epochs
+    from nerfrl.rl.policy import env_kwargs
+
+    cfg, stage = node.cfg, node.stage
+    if stage == "collect":
+        kwargs = {"views": cfg.views, "res": cfg.res, "single_shape": cfg.single_shape}
+        step = meter.env_step(cfg.env, kwargs, ("images", "masks", "cameras"))
+        return Work(parallel=cfg.n * step * (2 if cfg.perturbed_views else 1), width=cfg.workers)
+    if stage == "pretrain":
+        step, report, encode = meter.pretrain(node)
+        n = node.inputs["data"].cfg.n
+        held = max(1, round(n * cfg.val_fraction))
+        per_epoch = -(-(n - held) // cfg.batch)
+        steps = cfg.epochs * per_epoch if cfg.steps <= 0 else min(cfg.steps, cfg.epochs * per_epoch)
+        kept = len(checkpoint_epochs(tuple(cfg.checkpoints), cfg.epochs))
+        reports = 1 + (kept + steps // cfg.report_every if cfg.report_every else kept) * (steps > 0)
+        fit = min(2000, n - held)
+        objects = len(nerfrl.envs.ENVS[node.env].objects)
+        probe = meter.probes(fit, held, cfg.latent, objects) + (fit + held) * encode
+        return Work(parallel=steps * step + reports * (report + probe), width=os.cpu_count() or 1)
+    if stage == "freeze":
+        pre = node.inputs["pretrain"]
+        n = pre.inputs["data"].cfg.n
+        _, _, encode = meter.pretrain(pre)
+        objects = len(nerfrl.envs.ENVS[node.env].objects)
+        held = max(1, round(n * pre.cfg.val_fraction))
+        probes = meter.probes(min(cfg.probe_fit, n - held), held, pre.cfg.latent, objects)
+        return Work(parallel=n * encode + probes)
+    if stage not in ("ppo", "eval"):
+        return Work()
+    ppo = node if stage == "ppo" else node.inputs["policy"]
+    p = ppo.cfg
+    kwargs = env_kwargs(p.views, p.res, p.single_shape, p.state, p.shapes)
+    pre = _pretrain_of(ppo)
+    cls = nerfrl.envs.ENVS[p.env]
+    if pre is None:
+        keys = ("keypoints",) if p.state == "keypoints" else ("state",)
+        per_step = meter.env_step(p.env, kwargs, keys)
+        dim = 3 * cls.n_keypoints if p.state == "keypoints" else cls.state_dim
+    else:
+        encode, dim = meter.encode_one(pre)
+        per_step = meter.env_step(p.env, kwargs, ("images", "masks", "cameras")) + encode
+    max_steps = cls.max_steps
+    if stage == "eval":
+        return Work(parallel=cfg.episodes * max_steps * per_step, width=cfg.n_envs)
+    evals = p.steps // p.eval_every + 1
+    rollouts = evals * p.eval_episodes * max_steps
+    if p.state == "random":
+        return Work(parallel=rollouts * per_step, width=p.n_envs)
+    update = meter.ppo_update(dim, p.env, p.batch_size) * p.n_epochs / p.batch_size
+    return Work(serial=p.steps * update, parallel=(p.steps + rollouts) * per_step, width=p.n_envs)
+
+
+def layout(
+    todo: list[Node],
+    works: dict[str, Work],
+    store: Store,
+    jobs: int,
+    cores: int,
+    pinned: bool,
+) -> float:
+    """Wall seconds of running `todo` with `jobs` workers on `cores` cores, taking nodes in the
+    runner's order: running jobs share the cores equally (one each when pinned)."""
+    pending = {n.id: n for n in todo}
+    running: dict[str, float] = {}  # node id -> fraction left
+    clock = 0.0
+    while pending or running:
+        for n in ready_in_order(list(pending.values()), store, running)[: jobs - len(running)]:
+            del pending[n.id]
+            running[n.id] = 1.0
+        share = 1.0 if pinned else cores / len(running)
+        rate = {i: 1 / max(1e-9, works[i].seconds(share)) for i in running}
+        dt = min(running[i] / rate[i] for i in running)
+        clock += dt
+        for i in list(running):
+            running[i] -= dt * rate[i]
+            if running[i] <= 1e-9:
+                del running[i]
+    return clock
+
+
+def matmul_rate() -> float:
+    """This machine's fp32 matmul GFLOP/s on every core this process may use (the figure that
+    time figures are quoted with: machines of one kind differ by up to 9x in it)."""
+    import torch
+
+    n = 2048
+    a, b = torch.rand(n, n), torch.rand(n, n)
+    return 2 * n**3 / timed(lambda: a @ b) / 1e9
+
+
+@dataclass(frozen=True)
+class Expected:
+    """What `estimate` found: the plan's expected wall seconds, the seconds spent timing, and
+    the machine's fp32 matmul rate."""
+
+    seconds: float
+    spent: float
+    gflops: float
+
+
+def estimate(plan: Plan, store: Store, jobs: int, pinned: bool) -> Expected:
+    """The expected duration of running the nodes of `plan` the store lacks."""
+    t = time.perf_counter()
+    gflops = matmul_rate()
+    todo = [n for n in plan.nodes if store.find(n.stage, n.id) is None]
+    meter = Meter()
+    works = {n.id: work_of(n, meter) for n in todo}
+    cores = len(os.sched_getaffinity(0))
+    seconds = layout(todo, works, store, max(1, jobs), cores, pinned)
+    return Expected(seconds, time.perf_counter() - t, gflops)
