@@ -45,10 +45,11 @@ class Work:
 
     serial: float = 0.0
     parallel: float = 0.0
-    width: int = 1
+    width: float = 1.0
 
     def seconds(self, cores: float) -> float:
-        return self.serial + self.parallel / max(1.0, min(float(self.width), cores))
+        """Its wall seconds on `cores` cores (a fraction: a core it shares)."""
+        return self.serial / min(1.0, cores) + self.parallel / min(self.width, cores)
 
 
 @dataclass
@@ -56,6 +57,7 @@ class Meter:
     """Unit costs measured on this machine, each once per distinct setting."""
 
     cache: dict[tuple, float] = field(default_factory=dict)
+    pilots: dict[str, Any] = field(default_factory=dict)
     spent: float = 0.0
 
     def _once(self, key: tuple, measure: Callable[[], float]) -> float:
@@ -68,8 +70,12 @@ class Meter:
             self.spent += time.perf_counter() - t
         return self.cache[key]
 
-    def env_step(self, env: str, kwargs: dict[str, Any], keys: tuple[str, ...]) -> float:
-        """Seconds of one environment step observing `keys` (rendering only for images)."""
+    def env_step(
+        self, env: str, kwargs: dict[str, Any], keys: tuple[str, ...], pretrain: Node | None = None
+    ) -> float:
+        """Seconds of one environment step observing `keys` (rendering only for images), and
+        with `pretrain`, its encoder's forward on each observation in the same loop (as a PPO
+        worker runs both: the forward is slower after a render than alone)."""
 
         def measure() -> float:
             import nerfrl.envs
@@ -77,9 +83,13 @@ class Meter:
             e = nerfrl.envs.make(env, observe=keys, **kwargs)
             e.reset(seed=0)
             rng = np.random.default_rng(0)
+            featurize = self._featurizer(pretrain) if pretrain is not None else None
 
             def step() -> None:
-                if e.step(rng.uniform(-1, 1, e.action_space.shape))[2]:
+                obs, _, done, _, _ = e.step(rng.uniform(-1, 1, e.action_space.shape))
+                if featurize is not None:
+                    featurize({k: np.asarray(obs[k])[None] for k in keys})
+                if done:
                     e.reset()
 
             try:
@@ -87,10 +97,27 @@ class Meter:
             finally:
                 e.close()
 
-        return self._once(("step", env, tuple(sorted(kwargs.items())), keys), measure)
+        key = ("step", env, tuple(sorted(kwargs.items())), keys, pretrain and pretrain.id)
+        return self._once(key, measure)
+
+    def _featurizer(self, pretrain: Node) -> Callable[[dict[str, np.ndarray]], np.ndarray]:
+        """The frozen encoder PPO would run, with random weights (its cost is the same)."""
+        from nerfrl.models.build import build_encoder, encoder_kwargs
+        from nerfrl.models.frozen import FrozenEncoder
+        from nerfrl.rl.wrapper import EncoderFeatures
+
+        ds = self.pilot(pretrain.inputs["data"])
+        enc = build_encoder(pretrain.cfg.encoder, encoder_kwargs(pretrain.cfg, ds.spec))
+        self.cache[("latent", pretrain.id)] = float(enc.m_lat * enc.k)
+        return EncoderFeatures(FrozenEncoder(enc, {"views": ds.spec.views})).on_one_thread()
 
     def pilot(self, data: Node) -> Any:
         """A small in-memory dataset of `data`'s env rendered as its collect would."""
+        if data.id not in self.pilots:
+            self.pilots[data.id] = self._render_pilot(data)
+        return self.pilots[data.id]
+
+    def _render_pilot(self, data: Node) -> Any:
         import nerfrl.envs
         from nerfrl.models.data import Dataset, DataSpec
         from nerfrl.stages.collect import make_env
@@ -122,9 +149,10 @@ class Meter:
             state=stack["state"],
         )
 
-    def pretrain(self, node: Node) -> tuple[float, float, float]:
-        """(optimiser step, report without probes, encoder forward per observation in batches)
-        in seconds, for the pretrain `node`."""
+    def pretrain(self, node: Node) -> tuple[float, float, float, float]:
+        """(optimiser step on one thread, report without probes, encoder forward per
+        observation in batches) in seconds, and how many times faster a step runs on every
+        core, for the pretrain `node`."""
         key = ("pretrain", node.id)
         if key not in self.cache:
 
@@ -148,7 +176,12 @@ class Meter:
                     loss.backward()
                     opt.step()
 
-                self.cache[("pretrain-step", node.id)] = timed(step, repeats=1)
+                one = timed(step, repeats=1)
+                self.cache[("pretrain-step", node.id)] = one
+                torch.set_num_threads(len(os.sched_getaffinity(0)))
+                every = timed(step, repeats=1, warm=False)
+                torch.set_num_threads(1)
+                self.cache[("pretrain-speedup", node.id)] = max(1.0, one / every)
                 half = np.arange(PILOT_SAMPLES // 2)
                 reporter = Reporter(ds, half, half + len(half), samples=len(half))
                 per = cfg.val_samples / len(half)
@@ -165,27 +198,8 @@ class Meter:
             self.cache[("pretrain-step", node.id)],
             self.cache[("pretrain-report", node.id)],
             self.cache[key],
+            self.cache[("pretrain-speedup", node.id)],
         )
-
-    def encode_one(self, pretrain: Node) -> tuple[float, int]:
-        """(seconds of a frozen encoder's forward on one observation, as PPO's workers run it;
-        its latent's size)."""
-
-        def measure() -> float:
-            import torch
-
-            from nerfrl.models.build import build_encoder, encoder_kwargs
-
-            ds = self.pilot(pretrain.inputs["data"])
-            enc = build_encoder(pretrain.cfg.encoder, encoder_kwargs(pretrain.cfg, ds.spec)).eval()
-            self.cache[("latent", pretrain.id)] = float(enc.m_lat * enc.k)
-            img = torch.from_numpy(ds.images[:1]).float() / 255
-            msk, cam = torch.from_numpy(ds.masks[:1]).float(), torch.from_numpy(ds.cameras[:1])
-            with torch.no_grad():
-                return timed(lambda: enc(img, msk, cam), repeats=5)
-
-        seconds = self._once(("encode", pretrain.id), measure)
-        return seconds, int(self.cache[("latent", pretrain.id)])
 
     def probes(self, fit: int, test: int, dim: int, objects: int) -> float:
         """Seconds of the report's probes: every probe on every object's latent."""
@@ -203,8 +217,11 @@ class Meter:
 
         return objects * self._once(("probes", fit, test, dim), measure)
 
-    def ppo_update(self, dim: int, env: str, batch_size: int) -> float:
-        """Seconds of one PPO minibatch (SB3's MlpPolicy on `dim` features)."""
+    def ppo_update(self, dim: int, env: str, batch_size: int, n_envs: int) -> tuple[float, float]:
+        """Seconds of the PPO work in the main process per environment step: one sample's share
+        of an update epoch (minibatches of `batch_size`), and its action (a forward on `n_envs`
+        observations a step); SB3's MlpPolicy on `dim` features."""
+        key = ("update", dim, env, batch_size, n_envs)
 
         def measure() -> float:
             import gymnasium as gym
@@ -230,9 +247,11 @@ class Meter:
                 loss.backward()
                 policy.optimizer.step()
 
-            return timed(lambda: [minibatch() for _ in range(10)], repeats=1) / 10
+            with torch.no_grad():
+                self.cache[("act", *key)] = timed(lambda: policy(obs[:n_envs]), 5) / n_envs
+            return timed(lambda: [minibatch() for _ in range(10)], repeats=1) / 10 / batch_size
 
-        return self._once(("update", dim, env, batch_size), measure)
+        return self._once(key, measure), self.cache[("act", *key)]
 
 
 def _pretrain_of(node: Node) -> Node | None:
@@ -257,7 +276,7 @@ def work_of(node: Node, meter: Meter) -> Work:
         step = meter.env_step(cfg.env, kwargs, ("images", "masks", "cameras"))
         return Work(parallel=cfg.n * step * (2 if cfg.perturbed_views else 1), width=cfg.workers)
     if stage == "pretrain":
-        step, report, encode = meter.pretrain(node)
+        step, report, encode, speedup = meter.pretrain(node)
         n = node.inputs["data"].cfg.n
         held = max(1, round(n * cfg.val_fraction))
         per_epoch = -(-(n - held) // cfg.batch)
@@ -267,11 +286,11 @@ def work_of(node: Node, meter: Meter) -> Work:
         fit = min(2000, n - held)
         objects = len(nerfrl.envs.ENVS[node.env].objects)
         probe = meter.probes(fit, held, cfg.latent, objects) + (fit + held) * encode
-        return Work(parallel=steps * step + reports * (report + probe), width=os.cpu_count() or 1)
+        return Work(parallel=steps * step + reports * (report + probe), width=speedup)
     if stage == "freeze":
         pre = node.inputs["pretrain"]
         n = pre.inputs["data"].cfg.n
-        _, _, encode = meter.pretrain(pre)
+        _, _, encode, _ = meter.pretrain(pre)
         objects = len(nerfrl.envs.ENVS[node.env].objects)
         held = max(1, round(n * pre.cfg.val_fraction))
         probes = meter.probes(min(cfg.probe_fit, n - held), held, pre.cfg.latent, objects)
@@ -288,8 +307,8 @@ def work_of(node: Node, meter: Meter) -> Work:
         per_step = meter.env_step(p.env, kwargs, keys)
         dim = 3 * cls.n_keypoints if p.state == "keypoints" else cls.state_dim
     else:
-        encode, dim = meter.encode_one(pre)
-        per_step = meter.env_step(p.env, kwargs, ("images", "masks", "cameras")) + encode
+        per_step = meter.env_step(p.env, kwargs, ("images", "masks", "cameras"), pre)
+        dim = int(meter.cache[("latent", pre.id)])
     max_steps = cls.max_steps
     if stage == "eval":
         return Work(parallel=cfg.episodes * max_steps * per_step, width=cfg.n_envs)
@@ -297,8 +316,12 @@ def work_of(node: Node, meter: Meter) -> Work:
     rollouts = evals * p.eval_episodes * max_steps
     if p.state == "random":
         return Work(parallel=rollouts * per_step, width=p.n_envs)
-    update = meter.ppo_update(dim, p.env, p.batch_size) * p.n_epochs / p.batch_size
-    return Work(serial=p.steps * update, parallel=(p.steps + rollouts) * per_step, width=p.n_envs)
+    update, act = meter.ppo_update(dim, p.env, p.batch_size, p.n_envs)
+    return Work(
+        serial=p.steps * (update * p.n_epochs + act),
+        parallel=(p.steps + rollouts) * per_step,
+        width=p.n_envs,
+    )
 
 
 def layout(
