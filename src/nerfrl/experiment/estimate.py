@@ -24,6 +24,8 @@ from nerfrl.store import Store
 
 PILOT_SAMPLES = 12
 """Observations rendered for the pilot dataset that pretrain steps and reports are timed on."""
+PILOT_ROLLOUT = 64
+"""Steps per environment of each of the three rollouts PPO's loop is timed on."""
 
 
 def timed(fn: Callable[[], Any], repeats: int = 3, warm: bool = True) -> float:
@@ -217,41 +219,75 @@ class Meter:
 
         return objects * self._once(("probes", fit, test, dim), measure)
 
-    def ppo_update(self, dim: int, env: str, batch_size: int, n_envs: int) -> tuple[float, float]:
-        """Seconds of the PPO work in the main process per environment step: one sample's share
-        of an update epoch (minibatches of `batch_size`), and its action (a forward on `n_envs`
-        observations a step); SB3's MlpPolicy on `dim` features."""
-        key = ("update", dim, env, batch_size, n_envs)
+    def ppo_loop(self, p: Any, pre: Node | None) -> tuple[float, float]:
+        """(seconds a PPO step costs in the main process beyond its environment's step, one
+        sample's share of an update epoch), from a few short rollouts and updates of SB3's PPO
+        with the run's settings, its environments in this process."""
+        key = ("ppo", p.env, p.state, p.n_envs, p.batch_size, p.n_epochs, pre and pre.id)
 
         def measure() -> float:
-            import gymnasium as gym
-            import torch
-            from stable_baselines3.common.policies import ActorCriticPolicy
+            from stable_baselines3 import PPO
+            from stable_baselines3.common.callbacks import BaseCallback
+            from stable_baselines3.common.vec_env import DummyVecEnv
 
-            import nerfrl.envs
+            from nerfrl.rl.policy import make_featurizer
+            from nerfrl.rl.ppo import FeaturizedEnvFn, NerfrlEnvFn
 
-            made = nerfrl.envs.make(env, observe=("state",))
-            act = made.action_space
-            made.close()
-            obs_space = gym.spaces.Box(-np.inf, np.inf, (dim,), np.float32)
-            policy = ActorCriticPolicy(obs_space, act, lambda _: 3e-4)
-            obs = torch.randn(batch_size, dim)
-            actions = torch.from_numpy(np.stack([act.sample() for _ in range(batch_size)]))
+            kwargs = kwargs_of(p)
+            if pre is None:
+                featurizer = make_featurizer(p.env, p.state, kwargs, None, "cpu")
+            else:
+                featurizer = self._featurizer(pre)
+            env_fn = NerfrlEnvFn(p.env, tuple(sorted(kwargs.items())), featurizer.keys)
+            venv = DummyVecEnv([FeaturizedEnvFn(env_fn, featurizer)] * p.n_envs)
+            samples = PILOT_ROLLOUT * p.n_envs
+            model = PPO(
+                "MlpPolicy",
+                venv,
+                n_steps=PILOT_ROLLOUT,
+                batch_size=min(p.batch_size, samples),
+                n_epochs=p.n_epochs,
+                device="cpu",
+                seed=0,
+            )
+            marks: list[float] = []
 
-            def minibatch() -> None:
-                values, log_prob, entropy = policy.evaluate_actions(obs, actions)
-                loss = (
-                    values.mean() + log_prob.mean() + (entropy.mean() if entropy is not None else 0)
-                )
-                policy.optimizer.zero_grad()
-                loss.backward()
-                policy.optimizer.step()
+            class Marks(BaseCallback):
+                def _on_rollout_start(self) -> None:
+                    marks.append(time.perf_counter())
 
-            with torch.no_grad():
-                self.cache[("act", *key)] = timed(lambda: policy(obs[:n_envs]), 5) / n_envs
-            return timed(lambda: [minibatch() for _ in range(10)], repeats=1) / 10 / batch_size
+                def _on_rollout_end(self) -> None:
+                    marks.append(time.perf_counter())
 
-        return self._once(key, measure), self.cache[("act", *key)]
+                def _on_step(self) -> bool:
+                    return True
+
+            model.learn(total_timesteps=3 * samples, callback=Marks())
+            marks.append(time.perf_counter())
+            venv.close()
+            # marks: start, end of each rollout, then the learn's end; the first rollout warms up
+            rollout = (marks[3] - marks[2] + marks[5] - marks[4]) / (2 * samples)
+            update = (marks[4] - marks[3] + marks[6] - marks[5]) / (2 * samples * p.n_epochs)
+            self.cache[("update", *key)] = update
+            return rollout
+
+        rollout = self._once(key, measure)
+        env = self.env_step(p.env, kwargs_of(p), keys_of(p), pre)
+        return max(0.0, rollout - env), self.cache[("update", *key)]
+
+
+def kwargs_of(p: Any) -> dict[str, Any]:
+    """The environment's constructor keywords of the ppo config `p`."""
+    from nerfrl.rl.policy import env_kwargs
+
+    return env_kwargs(p.views, p.res, p.single_shape, p.state, p.shapes)
+
+
+def keys_of(p: Any) -> tuple[str, ...]:
+    """What the environment of the ppo config `p` observes: its state vector or the views."""
+    if p.state is None:
+        return ("images", "masks", "cameras")
+    return ("keypoints",) if p.state == "keypoints" else ("state",)
 
 
 def _pretrain_of(node: Node) -> Node | None:
@@ -268,7 +304,6 @@ def work_of(node: Node, meter: Meter) -> Work:
     """The node's expected cost (see the module doc for what is counted)."""
     import nerfrl.envs
     from nerfrl.models.train import checkpoint_epochs
-    from nerfrl.rl.policy import env_kwargs
 
     cfg, stage = node.cfg, node.stage
     if stage == "collect":
@@ -299,16 +334,9 @@ def work_of(node: Node, meter: Meter) -> Work:
         return Work()
     ppo = node if stage == "ppo" else node.inputs["policy"]
     p = ppo.cfg
-    kwargs = env_kwargs(p.views, p.res, p.single_shape, p.state, p.shapes)
     pre = _pretrain_of(ppo)
     cls = nerfrl.envs.ENVS[p.env]
-    if pre is None:
-        keys = ("keypoints",) if p.state == "keypoints" else ("state",)
-        per_step = meter.env_step(p.env, kwargs, keys)
-        dim = 3 * cls.n_keypoints if p.state == "keypoints" else cls.state_dim
-    else:
-        per_step = meter.env_step(p.env, kwargs, ("images", "masks", "cameras"), pre)
-        dim = int(meter.cache[("latent", pre.id)])
+    per_step = meter.env_step(p.env, kwargs_of(p), keys_of(p), pre)
     max_steps = cls.max_steps
     if stage == "eval":
         return Work(parallel=cfg.episodes * max_steps * per_step, width=cfg.n_envs)
@@ -316,9 +344,9 @@ def work_of(node: Node, meter: Meter) -> Work:
     rollouts = evals * p.eval_episodes * max_steps
     if p.state == "random":
         return Work(parallel=rollouts * per_step, width=p.n_envs)
-    update, act = meter.ppo_update(dim, p.env, p.batch_size, p.n_envs)
+    main, update = meter.ppo_loop(p, pre)
     return Work(
-        serial=p.steps * (update * p.n_epochs + act),
+        serial=(p.steps + rollouts) * main + p.steps * update * p.n_epochs,
         parallel=(p.steps + rollouts) * per_step,
         width=p.n_envs,
     )
