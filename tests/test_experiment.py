@@ -211,8 +211,11 @@ def test_dry_run_runs_nothing(tmp_path: Path) -> None:
     store = tmp_path / "store"
     store.mkdir()
     code, _, err = cli(store, "run", str(_write(tmp_path, STATE_ONLY)), "--dry-run")
-    assert code == 0 and "to run" in err
+    assert code == 0 and "to run" in err and "expected" not in err
     assert Store(store).artifacts() == []
+    code, _, err = cli(store, "run", str(_write(tmp_path, STATE_ONLY)), "--dry-run", "--estimate")
+    assert code == 0 and "expected: about" in err  # what it would cost, still running nothing
+    assert Store(store).artifacts() == [] and Store(store).leftovers() == []
 
 
 @pytest.mark.slow

@@ -406,12 +406,14 @@ def run_experiment(
     address: Annotated[str | None, typer.Option(help="Ray cluster address.")] = None,
     only: OnlyOpt = None,
     estimate: Annotated[
-        bool,
+        bool | None,
         typer.Option(
             "--estimate/--no-estimate",
-            help="First time this machine for a few seconds and print the expected duration.",
+            help="Time this machine for a few seconds and print the expected duration "
+            "(by default before a run, not with --dry-run).",
+            show_default=False,
         ),
-    ] = True,
+    ] = None,
 ) -> None:
     """Run an experiment file: plan the stage graph, compute only what the store lacks, then
     publish its curve file, figures and tables where the file's [publish] table says."""
@@ -430,22 +432,23 @@ def run_experiment(
         experiment.cores_for(jobs)  # enough cores, before anything runs
     store = _store(writable=not dry_run)
     err.print(experiment.plan_table(plan, store))
+    before = plan.status(store)
+    expected = None
+    wanted = not dry_run if estimate is None else estimate
+    if wanted and executor == "local" and not state.quiet and not all(before.values()):
+        e = experiment.estimate(plan, store, jobs, pin)
+        expected = e.seconds
+        _say(
+            f"expected: about {_minutes(e.seconds)} on this machine's "
+            f"{len(os.sched_getaffinity(0))} cores with --jobs {jobs}{' --pin' * pin} "
+            f"(fp32 matmul {e.gflops:.0f} GFLOP/s; timed in {e.spent:.0f} s)"
+        )
     if dry_run:
         for n in plan.nodes:
             out.print(f"[bold]{n.stage}[/bold] {n.id[:12]} {n.label}")
             for line in stages.Resolved(n.cfg, n.sources).lines(only_set=True):
                 out.print("  " + line, markup=False)
         return
-    before = plan.status(store)
-    expected = None
-    if estimate and executor == "local" and not state.quiet and not all(before.values()):
-        e = experiment.estimate(plan, store, jobs, pin)
-        expected = e.seconds
-        _say(
-            f"expected: about {_minutes(e.seconds)} on this machine's "
-            f"{len(os.sched_getaffinity(0))} cores (fp32 matmul {e.gflops:.0f} GFLOP/s; "
-            f"timed in {e.spent:.0f} s)"
-        )
     t0 = time.monotonic()
     _execute(plan, store, jobs, executor, address, pin)
     if not all(before.values()):

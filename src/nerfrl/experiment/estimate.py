@@ -9,6 +9,7 @@ render, the page) is not counted, nor a report's meshes.
 
 from __future__ import annotations
 
+import json
 import math
 import os
 import time
@@ -20,11 +21,14 @@ import numpy as np
 
 from nerfrl.experiment.execute import ready_in_order
 from nerfrl.experiment.plan import Node, Plan
+from nerfrl.stages import split_params
 from nerfrl.store import Store
 
+SCHEDULE = frozenset({"epochs", "steps", "checkpoints", "report_every", "seed"})
+"""Pretrain fields that decide how many steps and reports there are, not what one costs."""
 PILOT_SAMPLES = 12
 """Observations rendered for the pilot dataset that pretrain steps and reports are timed on."""
-PILOT_ROLLOUT = 64
+PILOT_ROLLOUT = 32
 """Steps per environment of each of the three rollouts PPO's loop is timed on."""
 
 
@@ -99,8 +103,20 @@ class Meter:
             finally:
                 e.close()
 
-        key = ("step", env, tuple(sorted(kwargs.items())), keys, pretrain and pretrain.id)
+        arch = self.architecture(pretrain) if pretrain is not None else None
+        key = ("step", env, tuple(sorted(kwargs.items())), keys, arch)
         return self._once(key, measure)
+
+    def architecture(self, pretrain: Node) -> str:
+        """The encoder `pretrain` builds (its name and constructor arguments): what an encoder's
+        forward costs depends on nothing else, so runs on encoders of one architecture (an
+        untrained control, other seeds) share one timing."""
+        from nerfrl.models.build import encoder_kwargs
+
+        spec = self.pilot(pretrain.inputs["data"]).spec
+        return json.dumps(
+            [pretrain.cfg.encoder, encoder_kwargs(pretrain.cfg, spec)], sort_keys=True
+        )
 
     def _featurizer(self, pretrain: Node) -> Callable[[dict[str, np.ndarray]], np.ndarray]:
         """The frozen encoder PPO would run, with random weights (its cost is the same)."""
@@ -109,9 +125,12 @@ class Meter:
         from nerfrl.rl.wrapper import EncoderFeatures
 
         ds = self.pilot(pretrain.inputs["data"])
-        enc = build_encoder(pretrain.cfg.encoder, encoder_kwargs(pretrain.cfg, ds.spec))
-        self.cache[("latent", pretrain.id)] = float(enc.m_lat * enc.k)
-        return EncoderFeatures(FrozenEncoder(enc, {"views": ds.spec.views})).on_one_thread()
+        return EncoderFeatures(
+            FrozenEncoder(
+                build_encoder(pretrain.cfg.encoder, encoder_kwargs(pretrain.cfg, ds.spec)),
+                {"views": ds.spec.views},
+            )
+        ).on_one_thread()
 
     def pilot(self, data: Node) -> Any:
         """A small in-memory dataset of `data`'s env rendered as its collect would."""
@@ -155,7 +174,8 @@ class Meter:
         """(optimiser step on one thread, report without probes, encoder forward per
         observation in batches) in seconds, and how many times faster a step runs on every
         core, for the pretrain `node`."""
-        key = ("pretrain", node.id)
+        params = {k: v for k, v in split_params(node.cfg)[0].items() if k not in SCHEDULE}
+        key = ("pretrain", node.inputs["data"].id, json.dumps(params, sort_keys=True, default=str))
         if key not in self.cache:
 
             def measure() -> float:
@@ -179,16 +199,16 @@ class Meter:
                     opt.step()
 
                 one = timed(step, repeats=1)
-                self.cache[("pretrain-step", node.id)] = one
+                self.cache[("pretrain-step", *key)] = one
                 torch.set_num_threads(len(os.sched_getaffinity(0)))
                 every = timed(step, repeats=1, warm=False)
                 torch.set_num_threads(1)
-                self.cache[("pretrain-speedup", node.id)] = max(1.0, one / every)
+                self.cache[("pretrain-speedup", *key)] = max(1.0, one / every)
                 half = np.arange(PILOT_SAMPLES // 2)
                 reporter = Reporter(ds, half, half + len(half), samples=len(half))
                 per = cfg.val_samples / len(half)
                 report = timed(lambda: reporter(model, probes=False), 1, warm=False) * per
-                self.cache[("pretrain-report", node.id)] = report
+                self.cache[("pretrain-report", *key)] = report
                 model.eval()
                 full = to_batch(ds, np.arange(PILOT_SAMPLES))
                 with torch.no_grad():
@@ -197,10 +217,10 @@ class Meter:
 
             self._once(key, measure)
         return (
-            self.cache[("pretrain-step", node.id)],
-            self.cache[("pretrain-report", node.id)],
+            self.cache[("pretrain-step", *key)],
+            self.cache[("pretrain-report", *key)],
             self.cache[key],
-            self.cache[("pretrain-speedup", node.id)],
+            self.cache[("pretrain-speedup", *key)],
         )
 
     def probes(self, fit: int, test: int, dim: int, objects: int) -> float:
@@ -223,7 +243,8 @@ class Meter:
         """(seconds a PPO step costs in the main process beyond its environment's step, one
         sample's share of an update epoch), from a few short rollouts and updates of SB3's PPO
         with the run's settings, its environments in this process."""
-        key = ("ppo", p.env, p.state, p.n_envs, p.batch_size, p.n_epochs, pre and pre.id)
+        arch = self.architecture(pre) if pre is not None else None
+        key = ("ppo", p.env, p.state, p.n_envs, p.batch_size, p.n_epochs, arch)
 
         def measure() -> float:
             from stable_baselines3 import PPO
