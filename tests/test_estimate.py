@@ -44,7 +44,11 @@ def test_each_node_costs_what_it_repeats_and_ppo_grows_with_its_steps(tmp_path: 
     nerf, keypoints = works["door comp+image @best seed 0"], works["door keypoints seed 0"]
     assert nerf.parallel > keypoints.parallel  # rendering and an encoder forward every step
     doubled = {n.label: work_of(n, meter) for n in long.nodes}
-    assert doubled["door comp+image @best seed 0"].seconds(1) > 1.5 * nerf.seconds(1)
+
+    def more(label: str) -> float:  # what 256 more steps add
+        return doubled[label].seconds(1) - works[label].seconds(1)
+
+    assert more("door comp+image @best seed 0") > more("door keypoints seed 0") > 0
     assert doubled["door comp+image @best"].seconds(1) == works["door comp+image @best"].seconds(1)
     assert meter.spent > 0 and len(meter.cache) >= 5  # each unit timed once, then reused
 

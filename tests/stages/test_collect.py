@@ -149,7 +149,7 @@ def test_shapes_all_keeps_the_ids_of_before_the_split() -> None:
 def test_shapes_all_collects_the_shapes_of_before_the_split(env: str, first: list) -> None:
     """A shard's first shape, as the code before the split existed collected it (seed 3)."""
     cfg = Config(env=env, n=6, views=1, res=16, seed=3, shapes="all", workers=1)
-    shard = collect._shard((dataclasses.asdict(cfg), 0, 6))
+    shard = collect.shard((dataclasses.asdict(cfg), 0, 6))
     np.testing.assert_allclose(shard["shape_params"][0], first, rtol=1e-7)
 
 

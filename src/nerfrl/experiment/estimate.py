@@ -1,10 +1,12 @@
 """How long a plan will take on this machine, from a few seconds of measurement.
 
-Each node's work is counted from its config in units it repeats (an environment step, with or
-without rendering; an encoder forward; a pretrain optimiser step; a representation report; a
-PPO minibatch), each unit is timed here on one thread, and the nodes are laid out on the run's
-cores in the runner's order. Work that takes seconds whatever the size (process start, compare,
-render, the page) is not counted, nor a report's meshes.
+Each node's work is counted from its config in units it repeats, and each unit is timed here
+once per distinct setting: an environment step (rendering, and the encoder's forward on its
+observation, in one loop, as a PPO worker runs them), a pretrain step on one thread and on
+every core, a representation report and its probes, and a few short rollouts and updates of
+SB3's PPO. The nodes are then laid out on the run's cores in the runner's order. Work that takes
+seconds whatever the size (process starts, compare, render, the page) is not counted, nor the
+meshes of a report or the pipes between PPO's worker processes.
 """
 
 from __future__ import annotations
@@ -106,6 +108,33 @@ class Meter:
         arch = self.architecture(pretrain) if pretrain is not None else None
         key = ("step", env, tuple(sorted(kwargs.items())), keys, arch)
         return self._once(key, measure)
+
+    def start(self) -> float:
+        """Seconds a fresh interpreter takes to import what a stage needs: each node runs in
+        one, and each PPO run's environment workers start in more."""
+
+        def measure() -> float:
+            import subprocess
+            import sys
+
+            code = "import torch, mujoco, stable_baselines3, zarr, nerfrl.envs"
+            t = time.perf_counter()
+            subprocess.run([sys.executable, "-c", code], check=True, capture_output=True)
+            return time.perf_counter() - t
+
+        return self._once(("start",), measure)
+
+    def collect_sample(self, data: Node) -> float:
+        """Seconds of one sample of `data`, rendered by collect's own shard function."""
+
+        def measure() -> float:
+            from dataclasses import asdict
+
+            from nerfrl.stages.collect import shard
+
+            return timed(lambda: shard((asdict(data.cfg), 0, 16)), repeats=1, warm=False) / 16
+
+        return self._once(("collect", data.id), measure)
 
     def architecture(self, pretrain: Node) -> str:
         """The encoder `pretrain` builds (its name and constructor arguments): what an encoder's
@@ -327,10 +356,9 @@ def work_of(node: Node, meter: Meter) -> Work:
     from nerfrl.models.train import checkpoint_epochs
 
     cfg, stage = node.cfg, node.stage
+    start = meter.start()
     if stage == "collect":
-        kwargs = {"views": cfg.views, "res": cfg.res, "single_shape": cfg.single_shape}
-        step = meter.env_step(cfg.env, kwargs, ("images", "masks", "cameras"))
-        return Work(parallel=cfg.n * step * (2 if cfg.perturbed_views else 1), width=cfg.workers)
+        return Work(2 * start, cfg.n * meter.collect_sample(node), cfg.workers)
     if stage == "pretrain":
         step, report, encode, speedup = meter.pretrain(node)
         n = node.inputs["data"].cfg.n
@@ -342,7 +370,7 @@ def work_of(node: Node, meter: Meter) -> Work:
         fit = min(2000, n - held)
         objects = len(nerfrl.envs.ENVS[node.env].objects)
         probe = meter.probes(fit, held, cfg.latent, objects) + (fit + held) * encode
-        return Work(parallel=steps * step + reports * (report + probe), width=speedup)
+        return Work(start, steps * step + reports * (report + probe), speedup)
     if stage == "freeze":
         pre = node.inputs["pretrain"]
         n = pre.inputs["data"].cfg.n
@@ -350,9 +378,9 @@ def work_of(node: Node, meter: Meter) -> Work:
         objects = len(nerfrl.envs.ENVS[node.env].objects)
         held = max(1, round(n * pre.cfg.val_fraction))
         probes = meter.probes(min(cfg.probe_fit, n - held), held, pre.cfg.latent, objects)
-        return Work(parallel=n * encode + probes)
+        return Work(start, n * encode + probes)
     if stage not in ("ppo", "eval"):
-        return Work()
+        return Work(start)
     ppo = node if stage == "ppo" else node.inputs["policy"]
     p = ppo.cfg
     pre = _pretrain_of(ppo)
@@ -360,14 +388,14 @@ def work_of(node: Node, meter: Meter) -> Work:
     per_step = meter.env_step(p.env, kwargs_of(p), keys_of(p), pre)
     max_steps = cls.max_steps
     if stage == "eval":
-        return Work(parallel=cfg.episodes * max_steps * per_step, width=cfg.n_envs)
+        return Work(2 * start, cfg.episodes * max_steps * per_step, cfg.n_envs)
     evals = p.steps // p.eval_every + 1
     rollouts = evals * p.eval_episodes * max_steps
     if p.state == "random":
-        return Work(parallel=rollouts * per_step, width=p.n_envs)
+        return Work(2 * start, rollouts * per_step, p.n_envs)
     main, update = meter.ppo_loop(p, pre)
     return Work(
-        serial=(p.steps + rollouts) * main + p.steps * update * p.n_epochs,
+        serial=3 * start + (p.steps + rollouts) * main + p.steps * update * p.n_epochs,
         parallel=(p.steps + rollouts) * per_step,
         width=p.n_envs,
     )

@@ -112,7 +112,7 @@ def make_env(cfg: Config):
     ).unwrapped
 
 
-def _shard(job: Job) -> dict[str, np.ndarray]:
+def shard(job: Job) -> dict[str, np.ndarray]:
     """Collect `count` samples of shard `index` (runs in a worker process)."""
     import numpy as np
 
@@ -163,7 +163,7 @@ def _worker(jobs: list[Job], todo: Any, done: Any) -> None:
 
     while (i := todo.get()) is not None:
         try:
-            done.put((i, _shard(jobs[i])))
+            done.put((i, shard(jobs[i])))
         except Exception:  # handed to the parent, which raises it
             done.put((i, traceback.format_exc()))
 
@@ -175,7 +175,7 @@ def _shards(jobs: list[Job], workers: int, indices: list[int]) -> Iterator[tuple
     docs/speed.md has the speed-up now)."""
     helpers = min(workers, len(indices)) - 1
     if helpers < 1:
-        yield from ((i, _shard(jobs[i])) for i in indices)
+        yield from ((i, shard(jobs[i])) for i in indices)
         return
     ctx = multiprocessing.get_context("spawn")
     todo, done = ctx.Queue(), ctx.Queue()
@@ -192,7 +192,7 @@ def _shards(jobs: list[Job], workers: int, indices: list[int]) -> Iterator[tuple
     try:
         while pending:
             try:
-                i, shard = done.get_nowait()
+                i, rows = done.get_nowait()
             except queue.Empty:  # nothing finished: render the next shard here
                 try:
                     i = todo.get_nowait()
@@ -202,13 +202,13 @@ def _shards(jobs: list[Job], workers: int, indices: list[int]) -> Iterator[tuple
                     if i is None:
                         todo.put(None)  # a worker's stop signal: leave it to the worker
                 if i is None:  # every shard is taken: wait for the workers'
-                    i, shard = done.get()
+                    i, rows = done.get()
                 else:
-                    shard = _shard(jobs[i])
-            if isinstance(shard, str):
-                raise RuntimeError(f"collect worker failed on shard {i}:\n{shard}")
+                    rows = shard(jobs[i])
+            if isinstance(rows, str):
+                raise RuntimeError(f"collect worker failed on shard {i}:\n{rows}")
             pending -= 1
-            yield i, shard
+            yield i, rows
     finally:
         for proc in procs:
             proc.join(timeout=5)
