@@ -64,11 +64,11 @@ class Work:
 class Meter:
     """Unit costs measured on this machine, each once per distinct setting."""
 
-    cache: dict[tuple, float] = field(default_factory=dict)
+    cache: dict[tuple, Any] = field(default_factory=dict)
     pilots: dict[str, Any] = field(default_factory=dict)
     spent: float = 0.0
 
-    def _once(self, key: tuple, measure: Callable[[], float]) -> float:
+    def _once(self, key: tuple, measure: Callable[[], Any]) -> Any:
         if key not in self.cache:
             from nerfrl.rl.ppo import one_torch_thread
 
@@ -205,52 +205,42 @@ class Meter:
         core, for the pretrain `node`."""
         params = {k: v for k, v in split_params(node.cfg)[0].items() if k not in SCHEDULE}
         key = ("pretrain", node.inputs["data"].id, json.dumps(params, sort_keys=True, default=str))
-        if key not in self.cache:
 
-            def measure() -> float:
-                import torch
+        def measure() -> tuple[float, float, float, float]:
+            import torch
 
-                from nerfrl.models.build import build_model
-                from nerfrl.models.data import to_batch
-                from nerfrl.models.report import Reporter
+            from nerfrl.models.build import build_model
+            from nerfrl.models.data import to_batch
+            from nerfrl.models.report import Reporter
 
-                cfg = node.cfg
-                ds = self.pilot(node.inputs["data"])
-                torch.manual_seed(0)
-                model = build_model(cfg, ds.spec)
-                opt = torch.optim.Adam(model.parameters(), lr=cfg.lr)
-                batch = to_batch(ds, np.arange(min(cfg.batch, PILOT_SAMPLES)))
+            cfg = node.cfg
+            ds = self.pilot(node.inputs["data"])
+            torch.manual_seed(0)
+            model = build_model(cfg, ds.spec)
+            opt = torch.optim.Adam(model.parameters(), lr=cfg.lr)
+            batch = to_batch(ds, np.arange(min(cfg.batch, PILOT_SAMPLES)))
 
-                def step() -> None:
-                    loss, _ = model.loss(batch)
-                    opt.zero_grad(set_to_none=True)
-                    loss.backward()
-                    opt.step()
+            def step() -> None:
+                loss, _ = model.loss(batch)
+                opt.zero_grad(set_to_none=True)
+                loss.backward()
+                opt.step()
 
-                one = timed(step, repeats=1)
-                self.cache[("pretrain-step", *key)] = one
-                torch.set_num_threads(len(os.sched_getaffinity(0)))
-                every = timed(step, repeats=1, warm=False)
-                torch.set_num_threads(1)
-                self.cache[("pretrain-speedup", *key)] = max(1.0, one / every)
-                half = np.arange(PILOT_SAMPLES // 2)
-                reporter = Reporter(ds, half, half + len(half), samples=len(half))
-                per = cfg.val_samples / len(half)
-                report = timed(lambda: reporter(model, probes=False), 1, warm=False) * per
-                self.cache[("pretrain-report", *key)] = report
-                model.eval()
-                full = to_batch(ds, np.arange(PILOT_SAMPLES))
-                with torch.no_grad():
-                    enc = timed(lambda: model.encoder(full.images, full.masks, full.cameras), 2)
-                return enc / PILOT_SAMPLES
+            one = timed(step, repeats=1)
+            torch.set_num_threads(len(os.sched_getaffinity(0)))
+            every = timed(step, repeats=1, warm=False)
+            torch.set_num_threads(1)
+            half = np.arange(PILOT_SAMPLES // 2)
+            reporter = Reporter(ds, half, half + len(half), samples=len(half))
+            per = cfg.val_samples / len(half)
+            report = timed(lambda: reporter(model, probes=False), 1, warm=False) * per
+            model.eval()
+            full = to_batch(ds, np.arange(PILOT_SAMPLES))
+            with torch.no_grad():
+                enc = timed(lambda: model.encoder(full.images, full.masks, full.cameras), 2)
+            return one, report, enc / PILOT_SAMPLES, max(1.0, one / every)
 
-            self._once(key, measure)
-        return (
-            self.cache[("pretrain-step", *key)],
-            self.cache[("pretrain-report", *key)],
-            self.cache[key],
-            self.cache[("pretrain-speedup", *key)],
-        )
+        return self._once(key, measure)
 
     def probes(self, fit: int, test: int, dim: int, objects: int) -> float:
         """Seconds of the report's probes: every probe on every object's latent."""
@@ -275,7 +265,7 @@ class Meter:
         arch = self.architecture(pre) if pre is not None else None
         key = ("ppo", p.env, p.state, p.n_envs, p.batch_size, p.n_epochs, arch)
 
-        def measure() -> float:
+        def measure() -> tuple[float, float]:
             from stable_baselines3 import PPO
             from stable_baselines3.common.callbacks import BaseCallback
             from stable_baselines3.common.vec_env import DummyVecEnv
@@ -318,12 +308,11 @@ class Meter:
             # marks: start, end of each rollout, then the learn's end; the first rollout warms up
             rollout = (marks[3] - marks[2] + marks[5] - marks[4]) / (2 * samples)
             update = (marks[4] - marks[3] + marks[6] - marks[5]) / (2 * samples * p.n_epochs)
-            self.cache[("update", *key)] = update
-            return rollout
+            return rollout, update
 
-        rollout = self._once(key, measure)
+        rollout, update = self._once(key, measure)
         env = self.env_step(p.env, kwargs_of(p), keys_of(p), pre)
-        return max(0.0, rollout - env), self.cache[("update", *key)]
+        return max(0.0, rollout - env), update
 
 
 def kwargs_of(p: Any) -> dict[str, Any]:
