@@ -36,7 +36,8 @@ def test_line_styles_part_the_nerf_rows_from_baselines_of_the_same_colour() -> N
     assert linestyle("NeRF-RL comp.+image, width 8 (standardised)") == "-"
     assert linestyle("Multi-CURL (standardised)") == "--"
     assert linestyle("Conv. Autoencoder, c, width 8") == "--"
-    assert [linestyle(m) for m in ("Keypoints", "Random", "Pose")] == [":", ":", ":"]
+    states = ("Keypoints", "Random", "Pose", "Keypoints, n_steps 512", "Pose, 8 envs")
+    assert [linestyle(m) for m in states] == [":"] * 5
 
 
 def test_figures_are_written(tmp_path: Path) -> None:

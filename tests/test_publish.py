@@ -161,3 +161,20 @@ def test_the_report_table_puts_each_encoder_s_train_and_test_shapes_side_by_side
     assert line == (
         "| E | best | 23.0 (17.0) / 23.0 (17.0) | +6.0 / +5.5 | 0.43 / 0.48 | 0.70 / 0.61 |"
     )
+
+
+def test_a_curve_file_listed_later_replaces_the_runs_of_one_listed_before(tmp_path: Path) -> None:
+    """A study pools a longer run's file after the older study's (`curves` in its order, not by
+    name): the later one's run of the same method and seed is the one published."""
+    header = "env,method,seed,step,success\n"
+    short, long = tmp_path / "b-short.csv", tmp_path / "a-long.csv"
+    short.write_text(header + "mug,Keypoints,0,0,0.0\nmug,Keypoints,0,61440,0.5\n")
+    long.write_text(header + "".join(f"mug,Keypoints,0,{s},0.9\n" for s in (0, 61440, 122880)))
+    path = _file(tmp_path, {**MUG, "methods": ["keypoints"]}, f'{short}", "{long}')
+    store = tmp_path / "store"
+    store.mkdir()
+    with redirect_stdout(io.StringIO()), redirect_stderr(io.StringIO()) as e:
+        assert main(["--store", str(store), "publish", str(path)]) == 0
+    assert f"{long} replaces mug / Keypoints / seed 0" in e.getvalue()
+    runs = (tmp_path / "out" / "runs.csv").read_text()
+    assert "122880" in runs and "0.5" not in runs

@@ -45,16 +45,49 @@ STANDARDISED = " (standardised)"
 normalize), so those runs never pool with the others; always the last suffix."""
 
 
+PPO_DEFAULTS: dict[str, float] = {
+    "n_envs": 2,
+    "n_steps": 2048,
+    "batch_size": 64,
+    "n_epochs": 10,
+    "learning_rate": 3e-4,
+    "ent_coef": 0.0,
+    "gamma": 0.99,
+    "gae_lambda": 0.95,
+}
+"""The PPO setting method names leave out: the ppo stage's defaults, SB3's own at 2 envs (a
+test holds all three equal)."""
+
+
+def ppo_setting(config: Mapping[str, Any]) -> str:
+    """How a ppo config's setting differs from PPO_DEFAULTS (", n_steps 512, 8 envs"), so runs
+    of two settings (a screen) never pool under one name; "" where it does not, and for random
+    actions, which no setting changes."""
+    if config.get("state") == "random":
+        return ""
+    parts = [
+        f"{config[k]} envs" if k == "n_envs" else f"{k} {config[k]:g}"
+        for k, default in PPO_DEFAULTS.items()
+        if k in config and config[k] != default
+    ]
+    return "".join(f", {p}" for p in parts)
+
+
 def variant_label(
-    base: str, untrained: bool = False, width: int | None = None, standardised: bool = False
+    base: str,
+    untrained: bool = False,
+    width: int | None = None,
+    standardised: bool = False,
+    setting: str = "",
 ) -> str:
     """A method's name as figures and tables give it: `base` (the paper's name), then
-    UNTRAINED, ", width N" for a convnet of another width than 32 (see other_width) and
-    STANDARDISED, in that order, each where it applies."""
+    UNTRAINED, ", width N" for a convnet of another width than 32 (see other_width), the PPO
+    `setting` (ppo_setting) and STANDARDISED, in that order, each where it applies."""
     return (
         base
         + (UNTRAINED if untrained else "")
         + (f", width {width}" if width else "")
+        + setting
         + (STANDARDISED if standardised else "")
     )
 

@@ -63,7 +63,8 @@ def linestyle(method: str) -> str:
     paper's greens: comp.+image, Multi-CURL) stay apart."""
     if method.startswith("NeRF-RL"):
         return "-"
-    return ":" if method.removesuffix(STANDARDISED) in _STATE_LABELS else "--"
+    base = method.removesuffix(STANDARDISED)
+    return ":" if any(base == s or base.startswith(s + ", ") for s in _STATE_LABELS) else "--"
 
 
 @dataclass(frozen=True)

@@ -268,3 +268,28 @@ def test_a_convnet_of_another_width_is_its_own_method() -> None:
         field_info, EncoderInfo(encoder="field", spec={}, decoder="comp-nerf", config=field_config)
     )
     assert field == "NeRF-RL comp.+field (standardised)"  # a field encoder has no convnet width
+
+
+def test_a_ppo_setting_other_than_sb3s_defaults_is_its_own_method() -> None:
+    """A screen's runs (n_steps 512 beside SB3's 2048) never pool under one name; the
+    defaults, written out or left out, name nothing."""
+    import inspect
+
+    from stable_baselines3 import PPO
+
+    from nerfrl.names import PPO_DEFAULTS
+    from nerfrl.stages.ppo import Config
+
+    sb3 = inspect.signature(PPO.__init__).parameters
+    assert all(sb3[k].default == v for k, v in PPO_DEFAULTS.items() if k != "n_envs")
+    assert all(getattr(Config(env="push"), k) == v for k, v in PPO_DEFAULTS.items())
+
+    def named(state: str, **config: object) -> str:
+        info = PolicyInfo({"env": "push", "state": state, **config}, state.title(), None, 8, {})
+        return compare.label(info, None)
+
+    assert named("keypoints") == named("keypoints", **PPO_DEFAULTS) == "Keypoints"
+    assert named("keypoints", n_steps=512) == "Keypoints, n_steps 512"
+    three = named("pose", n_envs=8, n_steps=256, learning_rate=1e-4)
+    assert three == "Pose, 8 envs, n_steps 256, learning_rate 0.0001"
+    assert named("random", n_envs=8) == "Random"

@@ -194,7 +194,9 @@ def publish(plan: Plan, store: Store, out: Path) -> list[str]:
         compare.write_runs(path, found)
         mine.append(path)
         runs += found
-    named = sorted({Path(p) for g in plan.experiment.curves for p in glob.glob(g)})
+    # in the order the file lists them (each pattern's matches by name): later ones replace
+    listed = (Path(p) for g in plan.experiment.curves for p in sorted(glob.glob(g)))
+    named = list(dict.fromkeys(listed))
     written = {m.resolve() for m in mine}
     files = [p for p in named if p.resolve() not in written]
     pooled, notes = compare.pool(files, runs)

@@ -59,6 +59,9 @@ class Experiment:
     probe_data: Mapping[str, Any] = field(default_factory=dict)
     publish_out: str | None = None
     curves: tuple[str, ...] = ()
+    """Curve files of earlier stores to pool (glob patterns): where two hold a run of the same
+    env, method and seed, the one listed later (within a pattern, by name) is kept, and this
+    store's runs replace theirs."""
     note: str = ""
     """Printed under the results (the demo: where the full study's numbers are)."""
 

@@ -20,7 +20,7 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 from nerfrl.errors import ConfigError, check_fields
-from nerfrl.names import other_width, variant_label
+from nerfrl.names import other_width, ppo_setting, variant_label
 
 if TYPE_CHECKING:
     import numpy as np
@@ -86,13 +86,15 @@ def env_variant(config: dict[str, object]) -> str:
 def label(info: Any, encoder: EncoderInfo | None) -> str:
     """A run's method as figures and tables name it (nerfrl.names.variant_label): the paper's
     name, untrained for an encoder frozen before any training (`pretrain --epochs 0`), the
-    width of a convnet of another width than the first tables' 32, standardised for latents
-    standardised by the dataset statistics, so those runs never pool with the others."""
+    width of a convnet of another width than the first tables' 32, a PPO setting other than
+    SB3's defaults, standardised for latents standardised by the dataset statistics, so those
+    runs never pool with the others."""
     return variant_label(
         info.method,
         untrained=encoder is not None and encoder.config.get("epochs") == 0,
         width=other_width(encoder.config) if encoder is not None else None,
         standardised=info.state is None and info.normalize,
+        setting=ppo_setting(info.config),
     )
 
 
