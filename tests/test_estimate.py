@@ -68,3 +68,27 @@ def test_the_layout_runs_independent_nodes_side_by_side(tmp_path: Path) -> None:
     alone = layout(todo, wide, store, jobs=1, cores=2, pinned=False)
     pinned = layout(todo, wide, store, jobs=1, cores=2, pinned=True)
     assert alone == pytest.approx(5.0 * len(todo)) and pinned == pytest.approx(serial)
+
+
+def test_a_finished_run_prices_the_other_seeds_and_budgets_of_its_row(tmp_path: Path) -> None:
+    """Its wall time per step, not a timing of random actions: what a run costs follows what
+    its policy learns to do."""
+    import json
+
+    from nerfrl.stages import split_params
+
+    (tmp_path / "store").mkdir()
+    store = Store(tmp_path / "store")
+    short, long = _plan(tmp_path, 256), _plan(tmp_path, 512)
+
+    def keypoints(plan):  # noqa: ANN001, ANN202
+        return next(n for n in plan.nodes if n.stage == "ppo" and n.method == "keypoints")
+
+    done = keypoints(short)
+    (d := store.path("ppo", done.id)).mkdir(parents=True)
+    manifest = {"params": split_params(done.cfg)[0], "inputs": {}, "wall_time_s": 64.0}
+    (d / "manifest.json").write_text(json.dumps({**manifest, "metrics": {"steps": 256}}))
+    meter = Meter(store=store)
+    assert work_of(keypoints(long), meter) == Work(serial=128.0)  # 0.25 s a step, 512 steps
+    nerf = next(n for n in long.nodes if n.stage == "ppo" and n.method == "comp+image")
+    assert meter.past(nerf) is None and meter.priced == 1  # no finished run of its row

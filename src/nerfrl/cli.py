@@ -441,7 +441,9 @@ def run_experiment(
         _say(
             f"expected: about {_minutes(e.seconds)} on this machine's "
             f"{len(os.sched_getaffinity(0))} cores with --jobs {jobs}{' --pin' * pin} "
-            f"(fp32 matmul {e.gflops:.0f} GFLOP/s; timed in {e.spent:.0f} s)"
+            f"(fp32 matmul {e.gflops:.0f} GFLOP/s; timed in {e.spent:.0f} s"
+            + (f"; {e.priced} PPO runs priced from finished runs of their rows" * bool(e.priced))
+            + ")"
         )
     if dry_run:
         for n in plan.nodes:

@@ -4,7 +4,9 @@ Each node's work is counted from its config in units it repeats, and each unit i
 once per distinct setting: an environment step (rendering, and the encoder's forward on its
 observation, in one loop, as a PPO worker runs them), a pretrain step on one thread and on
 every core, a representation report and its probes, and a few short rollouts and updates of
-SB3's PPO. The nodes are then laid out on the run's cores in the runner's order. Work that takes
+SB3's PPO; a PPO run whose row (its method's other seeds or budgets) has finished runs in the
+store is priced from their wall time per step instead. The nodes are then laid out on the run's
+cores in the runner's order. Work that takes
 seconds whatever the size (process starts, compare, render, the page) is not counted, nor the
 meshes of a report or the pipes between PPO's worker processes.
 """
@@ -24,7 +26,7 @@ import numpy as np
 from nerfrl.experiment.execute import ready_in_order
 from nerfrl.experiment.plan import Node, Plan
 from nerfrl.stages import split_params
-from nerfrl.store import Store
+from nerfrl.store import MANIFEST, Store
 
 SCHEDULE = frozenset({"epochs", "steps", "checkpoints", "report_every", "seed"})
 """Pretrain fields that decide how many steps and reports there are, not what one costs."""
@@ -67,6 +69,32 @@ class Meter:
     cache: dict[tuple, Any] = field(default_factory=dict)
     pilots: dict[str, Any] = field(default_factory=dict)
     spent: float = 0.0
+    store: Store | None = None
+    """Where finished runs price the runs of their rows (`past`)."""
+    priced: int = 0
+    """PPO runs priced from finished runs of their rows."""
+
+    def past(self, node: Node) -> float | None:
+        """Wall seconds per step of the store's finished ppo runs of `node`'s row (the same
+        parameters and inputs but for seed and step budget), their median; None where there
+        are none. A run's cost follows what its policy does, which timing random actions cannot
+        see: mug keypoint PPO ran at 1,064 steps/s in a 24,576-step run and at 370-480 over
+        1M-step runs (docs/rl.md)."""
+        if self.store is None:
+            return None
+        if ("past",) not in self.cache:
+            rows: dict[str, list[float]] = {}
+            for a in self.store.artifacts("ppo"):
+                m = json.loads((a.path / MANIFEST).read_text())
+                steps = m.get("metrics", {}).get("steps")
+                if steps and m.get("wall_time_s"):
+                    rows.setdefault(_row(m["params"], m["inputs"]), []).append(
+                        m["wall_time_s"] / steps
+                    )
+            self.cache[("past",)] = rows
+        params, _ = split_params(node.cfg)
+        found = self.cache[("past",)].get(_row(params, {s: n.id for s, n in node.inputs.items()}))
+        return float(np.median(found)) if found else None
 
     def _once(self, key: tuple, measure: Callable[[], Any]) -> Any:
         if key not in self.cache:
@@ -315,6 +343,12 @@ class Meter:
         return max(0.0, rollout - env), update
 
 
+def _row(params: dict[str, Any], inputs: dict[str, str]) -> str:
+    """What runs of one row (a method's seeds, at any budget) share: their other parameters."""
+    rest = {k: v for k, v in params.items() if k not in ("seed", "steps")}
+    return json.dumps([rest, inputs], sort_keys=True, default=str)
+
+
 def kwargs_of(p: Any) -> dict[str, Any]:
     """The environment's constructor keywords of the ppo config `p`."""
     from nerfrl.rl.policy import env_kwargs
@@ -378,6 +412,9 @@ def work_of(node: Node, meter: Meter) -> Work:
     max_steps = cls.max_steps
     if stage == "eval":
         return Work(2 * start, cfg.episodes * max_steps * per_step, cfg.n_envs)
+    if stage == "ppo" and p.state != "random" and (per := meter.past(node)) is not None:
+        meter.priced += 1
+        return Work(serial=per * p.steps)
     evals = p.steps // p.eval_every + 1
     rollouts = evals * p.eval_episodes * max_steps
     if p.state == "random":
@@ -436,6 +473,8 @@ class Expected:
     seconds: float
     spent: float
     gflops: float
+    priced: int = 0
+    """PPO runs priced from the store's finished runs of their rows, not from timings."""
 
 
 def estimate(plan: Plan, store: Store, jobs: int, pinned: bool) -> Expected:
@@ -443,8 +482,8 @@ def estimate(plan: Plan, store: Store, jobs: int, pinned: bool) -> Expected:
     t = time.perf_counter()
     gflops = matmul_rate()
     todo = [n for n in plan.nodes if store.find(n.stage, n.id) is None]
-    meter = Meter()
+    meter = Meter(store=store)
     works = {n.id: work_of(n, meter) for n in todo}
     cores = len(os.sched_getaffinity(0))
     seconds = layout(todo, works, store, max(1, jobs), cores, pinned)
-    return Expected(seconds, time.perf_counter() - t, gflops)
+    return Expected(seconds, time.perf_counter() - t, gflops, meter.priced)
