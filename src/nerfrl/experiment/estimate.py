@@ -6,9 +6,9 @@ observation, in one loop, as a PPO worker runs them), a pretrain step on one thr
 every core, a representation report and its probes, and a few short rollouts and updates of
 SB3's PPO; a PPO run whose row (its method's other seeds or budgets) has finished runs in the
 store is priced from their wall time per step instead. The nodes are then laid out on the run's
-cores in the runner's order. Work that takes
-seconds whatever the size (process starts, compare, render, the page) is not counted, nor the
-meshes of a report or the pipes between PPO's worker processes.
+cores in the runner's order. Work that takes seconds whatever the size (process starts,
+compare, render, the page) is not counted, nor the meshes of a report or the pipes between
+PPO's worker processes.
 """
 
 from __future__ import annotations
@@ -406,15 +406,15 @@ def work_of(node: Node, meter: Meter) -> Work:
         return Work(start)
     ppo = node if stage == "ppo" else node.inputs["policy"]
     p = ppo.cfg
+    if stage == "ppo" and p.state != "random" and (per := meter.past(node)) is not None:
+        meter.priced += 1
+        return Work(serial=per * p.steps)
     pre = _pretrain_of(ppo)
     cls = nerfrl.envs.ENVS[p.env]
     per_step = meter.env_step(p.env, kwargs_of(p), keys_of(p), pre)
     max_steps = cls.max_steps
     if stage == "eval":
         return Work(2 * start, cfg.episodes * max_steps * per_step, cfg.n_envs)
-    if stage == "ppo" and p.state != "random" and (per := meter.past(node)) is not None:
-        meter.priced += 1
-        return Work(serial=per * p.steps)
     evals = p.steps // p.eval_every + 1
     rollouts = evals * p.eval_episodes * max_steps
     if p.state == "random":
