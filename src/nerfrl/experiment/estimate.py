@@ -26,7 +26,7 @@ import numpy as np
 from nerfrl.experiment.execute import ready_in_order
 from nerfrl.experiment.plan import Node, Plan
 from nerfrl.stages import split_params
-from nerfrl.store import MANIFEST, Store
+from nerfrl.store import Store
 
 SCHEDULE = frozenset({"epochs", "steps", "checkpoints", "report_every", "seed"})
 """Pretrain fields that decide how many steps and reports there are, not what one costs."""
@@ -73,6 +73,8 @@ class Meter:
     """Where finished runs price the runs of their rows (`past`)."""
     priced: int = 0
     """PPO runs priced from finished runs of their rows."""
+    rows: dict[str, list[float]] | None = None
+    """The store's finished ppo runs, their wall seconds per step by row (read once)."""
 
     def past(self, node: Node) -> float | None:
         """Wall seconds per step of the store's finished ppo runs of `node`'s row (the same
@@ -82,18 +84,16 @@ class Meter:
         1M-step runs (docs/rl.md)."""
         if self.store is None:
             return None
-        if ("past",) not in self.cache:
-            rows: dict[str, list[float]] = {}
+        if self.rows is None:
+            self.rows = {}
             for a in self.store.artifacts("ppo"):
-                m = json.loads((a.path / MANIFEST).read_text())
+                m = a.manifest
                 steps = m.get("metrics", {}).get("steps")
                 if steps and m.get("wall_time_s"):
-                    rows.setdefault(_row(m["params"], m["inputs"]), []).append(
-                        m["wall_time_s"] / steps
-                    )
-            self.cache[("past",)] = rows
+                    row = _row(m["params"], m["inputs"])
+                    self.rows.setdefault(row, []).append(m["wall_time_s"] / steps)
         params, _ = split_params(node.cfg)
-        found = self.cache[("past",)].get(_row(params, {s: n.id for s, n in node.inputs.items()}))
+        found = self.rows.get(_row(params, {s: n.id for s, n in node.inputs.items()}))
         return float(np.median(found)) if found else None
 
     def _once(self, key: tuple, measure: Callable[[], Any]) -> Any:
