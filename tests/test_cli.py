@@ -110,8 +110,13 @@ def test_gc_removes_leftovers_of_dead_builders(store: Store) -> None:
     (leftover / "half.bin").write_bytes(b"x")
     code, out, _ = run(store, "gc", "--dry-run")
     assert code == 0 and "would remove" in out and leftover.exists()
+    resumable = store.tmp / ("cd" * 32 + "-resume")  # a killed ppo run's last resume point
+    resumable.mkdir()
     code, out, _ = run(store, "gc")
     assert code == 0 and "1 leftovers" in out and not leftover.exists()
+    assert resumable.exists() and "resumes it" in out
+    code, out, _ = run(store, "gc", "--all")
+    assert code == 0 and "1 leftovers" in out and not resumable.exists()
 
 
 @pytest.mark.parametrize(

@@ -92,3 +92,25 @@ def test_a_finished_run_prices_the_other_seeds_and_budgets_of_its_row(tmp_path: 
     assert work_of(keypoints(long), meter) == Work(serial=128.0)  # 0.25 s a step, 512 steps
     nerf = next(n for n in long.nodes if n.stage == "ppo" and n.method == "comp+image")
     assert meter.past(nerf) is None and meter.priced == 1  # no finished run of its row
+
+
+def test_a_resumed_run_prices_by_its_last_attempt_and_a_resume_point_by_what_is_left(
+    tmp_path: Path,
+) -> None:
+    import json
+
+    from nerfrl.stages import split_params
+    from nerfrl.store import RESUME_STATUS
+
+    (tmp_path / "store").mkdir()
+    store = Store(tmp_path / "store")
+    short, long = _plan(tmp_path, 256), _plan(tmp_path, 512)
+    done, todo = (next(n for n in p.nodes if n.method == "keypoints") for p in (short, long))
+    (d := store.path("ppo", done.id)).mkdir(parents=True)
+    manifest = {"params": split_params(done.cfg)[0], "inputs": {}, "wall_time_s": 32.0}
+    metrics = {"steps": 256, "resumed_from": 128}  # its last attempt ran 128 steps in 32 s
+    (d / "manifest.json").write_text(json.dumps({**manifest, "metrics": metrics}))
+    (work := store.tmp / f"{todo.id}-resume").mkdir(parents=True)
+    (work / RESUME_STATUS).write_text(json.dumps({"step": 384, "of": 512}))
+    assert store.resume_status(todo.id) == {"step": 384, "of": 512}
+    assert work_of(todo, Meter(store=store)) == Work(serial=32.0)  # 0.25 s a step, 128 left

@@ -691,10 +691,18 @@ def rm(
 @app.command()
 def gc(
     dry_run: Annotated[bool, typer.Option(help="Only list what would go.")] = False,
+    all_: Annotated[
+        bool, typer.Option("--all", help="Also the work of killed resumable runs.")
+    ] = False,
 ) -> None:
-    """Remove .tmp leftovers of stages that died."""
+    """Remove .tmp leftovers of stages that died; a killed resumable run's work (a ppo run's
+    last resume point, a collect's finished shards) stays for its next run unless --all."""
     store = _store(writable=not dry_run)
     dead = store.leftovers()
+    if not all_:
+        for d in (d for d in dead if d.name.endswith("-resume")):
+            out.print(f"kept {d.relative_to(store.root)}: the next run of its id resumes it")
+        dead = [d for d in dead if not d.name.endswith("-resume")]
     for d in dead:
         out.print(("would remove " if dry_run else "removed ") + str(d.relative_to(store.root)))
         if not dry_run:

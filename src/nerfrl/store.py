@@ -38,6 +38,8 @@ STORE_ENV = "NERFRL_STORE"
 DEFAULT_ROOT = Path("artifacts")
 MANIFEST = "manifest.json"
 MIN_PREFIX = 6
+RESUME_STATUS = "resume.json"
+"""In a resumable work folder: how far the killed build got, {"step": n, "of": total}."""
 _HEX = set("0123456789abcdef")
 
 
@@ -354,6 +356,14 @@ class Store:
         doomed = self.tmp / f"{artifact.id}-rm{secrets.token_hex(4)}"
         os.rename(artifact.path, doomed)
         shutil.rmtree(doomed)
+
+    def resume_status(self, id: str) -> dict[str, int] | None:
+        """How far a killed resumable build of `id` got (its work folder's RESUME_STATUS)."""
+        path = self.tmp / f"{id}-resume" / RESUME_STATUS
+        try:
+            return {k: int(v) for k, v in json.loads(path.read_text()).items()}
+        except (OSError, ValueError, AttributeError):
+            return None
 
     def leftovers(self) -> list[Path]:
         """``.tmp`` directories whose builder is gone (nobody holds their id's lock)."""

@@ -112,6 +112,32 @@ def test_seeded_and_picklable(name: str) -> None:
 
 
 @pytest.mark.parametrize("name", NAMES)
+def test_snapshot_resumes_bit_for_bit_in_another_env(name: str) -> None:
+    """A killed PPO run resumes from env snapshots: a fresh env that resumes one must go on
+    exactly as the original does, through the episode's end and the next reset."""
+    env, other = make(name, res=16, views=2), make(name, res=16, views=2)
+    env.reset(seed=3)
+    other.reset(seed=99)  # a different episode, overwritten whole
+    rng = np.random.default_rng(0)
+    for a in rng.uniform(-1, 1, (4, *env.action_space.shape)):
+        env.step(a)
+    other.resume(env.snapshot())
+    for k, a in enumerate(rng.uniform(-1, 1, (env.max_steps + 3, *env.action_space.shape))):
+        x, y = env.step(a), other.step(a)
+        for key in x[0]:
+            np.testing.assert_array_equal(x[0][key], y[0][key], err_msg=f"{key} at step {k}")
+        assert x[1:4] == y[1:4]
+        if x[2] or x[3]:
+            break
+    assert x[2] or x[3]
+    a, b = env.reset()[0], other.reset()[0]  # the generator went on from the same state
+    for key in a:
+        np.testing.assert_array_equal(a[key], b[key])
+    env.close()
+    other.close()
+
+
+@pytest.mark.parametrize("name", NAMES)
 def test_state_only_observation_skips_rendering(name: str, monkeypatch: pytest.MonkeyPatch) -> None:
     full = make(name, res=16)
     lean = make(name, res=16, observe=("keypoints", "state"))

@@ -73,6 +73,20 @@ class TinyEnv(gym.Env):
         self.t = 0
         return self._obs(), {"is_success": False}
 
+    def snapshot(self) -> dict[str, Any]:
+        """What a PPO resume point keeps of an episode (NerfrlEnv.snapshot's contract)."""
+        return {
+            "agent": self.agent.copy(),
+            "goal": self.goal.copy(),
+            "t": self.t,
+            "rng": self.np_random.bit_generator.state,
+        }
+
+    def resume(self, snapshot: dict[str, Any]) -> None:
+        self.agent, self.goal = snapshot["agent"].copy(), snapshot["goal"].copy()
+        self.t = snapshot["t"]
+        self.np_random.bit_generator.state = snapshot["rng"]
+
     def step(self, action: np.ndarray) -> tuple[Any, float, bool, bool, dict]:
         self.agent = np.clip(self.agent + 0.25 * np.clip(action, -1, 1), -1, 1)
         self.t += 1

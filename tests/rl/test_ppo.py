@@ -1,8 +1,10 @@
+import json
 from functools import partial
 from pathlib import Path
 
 import numpy as np
 import pytest
+import torch
 
 from nerfrl.rl.ppo import (
     TENSORBOARD,
@@ -14,8 +16,10 @@ from nerfrl.rl.ppo import (
     train,
     write_curve,
 )
+from nerfrl.rl.resume import RESUME_FILE, ResumePoint
 from nerfrl.rl.wrapper import EncoderFeatures, StateFeatures
 from nerfrl.stages.ppo import Config
+from nerfrl.store import RESUME_STATUS
 from tests.rl.conftest import TINY_PPO, ProjectionEncoder, make_tiny
 
 TINY = TrainSettings.of(Config(seed=0, **TINY_PPO))
@@ -72,6 +76,41 @@ def test_training_is_deterministic_given_seed(tmp_path: Path) -> None:
     a = train(fn, StateFeatures("keypoints", 6), TINY, tmp_path / "a", n_envs=1, progress=False)
     b = train(fn, StateFeatures("keypoints", 6), TINY, tmp_path / "b", n_envs=1, progress=False)
     assert a.curve == b.curve
+
+
+def test_a_killed_run_resumes_to_the_uninterrupted_result(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    from stable_baselines3 import PPO
+
+    s = TrainSettings.of(
+        Config(seed=1, **{**TINY_PPO, "steps": 256, "n_steps": 16, "batch_size": 16})
+    )
+    fn, feats = partial(make_tiny, ("keypoints",)), StateFeatures("keypoints", 6)
+    whole = train(fn, feats, s, tmp_path / "whole", n_envs=1, progress=False)
+    saved: list[int] = []
+    write = ResumePoint.write
+
+    def write_then_die(point: ResumePoint, work: Path, total: int) -> None:
+        write(point, work, total)
+        saved.append(point.progress["num_timesteps"])
+        if len(saved) == 3:
+            raise KeyboardInterrupt  # killed between two evaluations, mid-way
+
+    monkeypatch.setattr(ResumePoint, "write", write_then_die)
+    with pytest.raises(KeyboardInterrupt):
+        train(fn, feats, s, tmp_path / "cut", n_envs=1, progress=False)
+    monkeypatch.setattr(ResumePoint, "write", write)
+    assert saved == [16, 32, 48] and (tmp_path / "cut" / RESUME_FILE).is_file()
+    assert json.loads((tmp_path / "cut" / RESUME_STATUS).read_text()) == {"step": 48, "of": 256}
+    cut = train(fn, feats, s, tmp_path / "cut", n_envs=1, progress=False)
+    assert cut.resumed_from == 48 and whole.resumed_from == 0
+    assert cut.curve == whole.curve and cut.checkpoints == whole.checkpoints
+    assert not {RESUME_FILE, RESUME_STATUS} & {p.name for p in (tmp_path / "cut").iterdir()}
+    for c in whole.checkpoints:  # the same policy at every checkpoint, to the last bit
+        a, b = (PPO.load(tmp_path / d / "checkpoints" / c.path).policy for d in ("whole", "cut"))
+        for (k, x), y in zip(a.state_dict().items(), b.state_dict().values(), strict=True):
+            assert torch.equal(x, y), f"{k} at step {c.step}"
 
 
 def test_random_curve_and_best_checkpoint(tmp_path: Path) -> None:

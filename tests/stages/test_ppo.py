@@ -222,3 +222,48 @@ def test_env_revision_enters_ids_of_its_env_only() -> None:
         artifact_id("ppo", 3, door, {})
         == hashlib.sha256(canonical_json({**plain, "params": door}).encode()).hexdigest()
     )
+
+
+def test_a_killed_run_resumes_to_the_same_curve_under_the_same_id(tmp_path: Path) -> None:
+    """SIGKILL a ppo run after its first resume points, rerun it: it goes on from the last one
+    and ends as an uninterrupted run does, and `gc` keeps its work until then."""
+    import os
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    from nerfrl.store import Store
+    from tests.conftest import cli, cli_out
+
+    args = ("ppo", "--state", "keypoints", "--env", "door", "--preset", "tiny")
+    args += ("--steps", "2048", "--n-steps", "64", "--eval-every", "512", "--n-envs", "1")
+    killed = tmp_path / "killed"
+    killed.mkdir()
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "nerfrl", "--store", str(killed), *args],
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.DEVNULL,
+    )
+    deadline = time.time() + 120
+    status: dict = {}
+    while time.time() < deadline and proc.poll() is None:
+        found = list(killed.glob(".tmp/*-resume/resume.json"))
+        if found and (status := json.loads(found[0].read_text() or "{}")).get("step", 0) >= 512:
+            break
+        time.sleep(0.01)
+    os.kill(proc.pid, signal.SIGKILL)
+    proc.wait()
+    assert status and not Store(killed).artifacts(), "killed before a resume point or after the end"
+    assert "resumes it" in cli_out(killed, "gc")
+    resumed = cli(killed, *args)
+    whole = tmp_path / "whole"
+    whole.mkdir()
+    assert cli(whole, *args) == resumed
+    a, b = Store(killed).find("ppo", resumed), Store(whole).find("ppo", resumed)
+    assert (
+        a.manifest["metrics"]["resumed_from"] >= 512 and b.manifest["metrics"]["resumed_from"] == 0
+    )
+    assert (a.path / "curve.csv").read_bytes() == (b.path / "curve.csv").read_bytes()
+    assert Store(killed).verify(a) == [] and not list(killed.glob(".tmp/*"))
+    assert not {"resume.pkl", "resume.json"} & {f["path"] for f in a.manifest["files"]}

@@ -38,6 +38,7 @@ class DoorEnv(NerfrlEnv):
     camera_target: ClassVar[tuple[float, float, float]] = (0.04, -0.1, 0.12)
     camera_radius: ClassVar[float] = 0.5
     camera_azimuths: ClassVar[tuple[float, float]] = (-180.0, 0.0)  # the front half
+    episode_attrs: ClassVar[tuple[str, ...]] = ("blocked",)
     pusher_lo: ClassVar[np.ndarray] = np.array([-0.25, -0.25, 0.02])
     pusher_hi: ClassVar[np.ndarray] = np.array([0.3, 0.0, 0.28])
 

@@ -54,6 +54,7 @@ class MugEnv(NerfrlEnv):
     camera_target: ClassVar[tuple[float, float, float]] = (-0.03, -0.01, 0.13)
     camera_radius: ClassVar[float] = 0.45
     timestep: ClassVar[float] = 0.004  # only the virtual drop is simulated
+    episode_attrs: ClassVar[tuple[str, ...]] = ("_hangs",)
     mug_lo: ClassVar[np.ndarray] = np.array([-0.17, -0.15, 0.0])
     mug_hi: ClassVar[np.ndarray] = np.array([0.06, 0.12, 0.28])
 

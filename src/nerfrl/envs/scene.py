@@ -175,6 +175,9 @@ class NerfrlEnv(gym.Env, metaclass=abc.ABCMeta):
     camera_radius: ClassVar[float] = 0.5
     camera_azimuths: ClassVar[tuple[float, float]] = (0.0, 360.0)
     timestep: ClassVar[float] = 0.002
+    episode_attrs: ClassVar[tuple[str, ...]] = ()
+    """Attributes a step sets besides the MuJoCo state, read by later steps or callers (a snapshot
+    keeps them)."""
 
     def __init__(
         self,
@@ -314,6 +317,34 @@ class NerfrlEnv(gym.Env, metaclass=abc.ABCMeta):
         self.build(shape_params)
         self._restore(np.asarray(state, np.float64), np.asarray(keypoints, np.float64))
         mujoco.mj_forward(self.model, self.data)
+
+    def snapshot(self) -> dict[str, Any]:
+        """Everything the episode's next steps depend on: shape, MuJoCo's integration state
+        (positions, velocities, mocap, warm start), the step count, the generator and
+        `episode_attrs`. `resume` in a fresh env of the same kind goes on from here bit for bit,
+        so a killed PPO run can resume where it stopped."""
+        spec = mujoco.mjtState.mjSTATE_INTEGRATION
+        physics = np.empty(mujoco.mj_stateSize(self.model, spec))
+        mujoco.mj_getState(self.model, self.data, physics, spec)
+        return {
+            "shape_params": self.shape_params.copy(),
+            "physics": physics,
+            "steps": self.steps,
+            "rng": self.np_random.bit_generator.state,
+            "attrs": {a: getattr(self, a) for a in self.episode_attrs},
+        }
+
+    def resume(self, snapshot: dict[str, Any]) -> None:
+        """Continue the episode `snapshot` recorded (in this env or another of the same kind)."""
+        self.build(snapshot["shape_params"])
+        mujoco.mj_setState(
+            self.model, self.data, snapshot["physics"], mujoco.mjtState.mjSTATE_INTEGRATION
+        )
+        mujoco.mj_forward(self.model, self.data)
+        self.steps = snapshot["steps"]
+        self.np_random.bit_generator.state = snapshot["rng"]
+        for a, v in snapshot["attrs"].items():
+            setattr(self, a, v)
 
     def render(self) -> np.ndarray | None:
         """First view's RGB image (rgb_array mode)."""

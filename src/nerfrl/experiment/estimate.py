@@ -88,13 +88,21 @@ class Meter:
             self.rows = {}
             for a in self.store.artifacts("ppo"):
                 m = a.manifest
-                steps = m.get("metrics", {}).get("steps")
-                if steps and m.get("wall_time_s"):
+                metrics = m.get("metrics", {})
+                # the wall time of a resumed run's last attempt covers the steps after its resume
+                steps = metrics.get("steps", 0) - metrics.get("resumed_from", 0)
+                if steps > 0 and m.get("wall_time_s"):
                     row = _row(m["params"], m["inputs"])
                     self.rows.setdefault(row, []).append(m["wall_time_s"] / steps)
         params, _ = split_params(node.cfg)
         found = self.rows.get(_row(params, {s: n.id for s, n in node.inputs.items()}))
         return float(np.median(found)) if found else None
+
+    def left(self, node: Node) -> float:
+        """The share of a ppo run still to run: all of it, or what a killed attempt's resume
+        point leaves."""
+        status = None if self.store is None else self.store.resume_status(node.id)
+        return 1.0 if not status else max(0.0, 1.0 - status["step"] / max(status["of"], 1))
 
     def _once(self, key: tuple, measure: Callable[[], Any]) -> Any:
         if key not in self.cache:
@@ -406,9 +414,10 @@ def work_of(node: Node, meter: Meter) -> Work:
         return Work(start)
     ppo = node if stage == "ppo" else node.inputs["policy"]
     p = ppo.cfg
+    left = meter.left(node) if stage == "ppo" and p.state != "random" else 1.0
     if stage == "ppo" and p.state != "random" and (per := meter.past(node)) is not None:
         meter.priced += 1
-        return Work(serial=per * p.steps)
+        return Work(serial=per * p.steps * left)
     pre = _pretrain_of(ppo)
     cls = nerfrl.envs.ENVS[p.env]
     per_step = meter.env_step(p.env, kwargs_of(p), keys_of(p), pre)
@@ -421,8 +430,8 @@ def work_of(node: Node, meter: Meter) -> Work:
         return Work(2 * start, rollouts * per_step, p.n_envs)
     main, update = meter.ppo_loop(p, pre)
     return Work(
-        serial=3 * start + (p.steps + rollouts) * main + p.steps * update * p.n_epochs,
-        parallel=(p.steps + rollouts) * per_step,
+        serial=3 * start + ((p.steps + rollouts) * main + p.steps * update * p.n_epochs) * left,
+        parallel=(p.steps + rollouts) * per_step * left,
         width=p.n_envs,
     )
 

@@ -2,17 +2,19 @@
 training on fixed seeds, checkpoints and the learning curve.
 
 The chain (what a reader needs to see in one place):
-  env_fn() = Monitor(FilterObservation(make(env, observe=keys), keys))   one per worker process;
+  env_fn() = EpisodeMonitor(FilterObservation(make(env, observe=keys), keys))   one per worker;
             observe= makes nerfrl envs render only if keys need images
   SubprocVecEnv([env_fn] * n_envs)   (DummyVecEnv for n_envs = 1)
   EncodingVecEnv(venv, featurizer)                                   batched encode, main process
   PPO("MlpPolicy", ...) with stable-baselines3 defaults (the paper changes none)
+A run killed at any moment resumes from its last rollout boundary saved (nerfrl.rl.resume).
 """
 
 from __future__ import annotations
 
 import csv
 import json
+import shutil
 import time
 from collections.abc import Callable, Iterator
 from contextlib import contextmanager
@@ -25,11 +27,11 @@ import numpy as np
 from stable_baselines3 import PPO
 from stable_baselines3.common.callbacks import BaseCallback
 from stable_baselines3.common.logger import Logger, configure
-from stable_baselines3.common.monitor import Monitor
 from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv, VecEnv
 
 from nerfrl.errors import ConfigError
 from nerfrl.rl.evaluate import Act, Summary, random_actor, run_episodes
+from nerfrl.rl.resume import EpisodeMonitor, ResumePoint, discard
 from nerfrl.rl.seeds import EVAL_SEED_BASE, TRAIN_SEED_STRIDE
 from nerfrl.rl.wrapper import EncodingVecEnv, FeaturizedEnv, Featurizer
 
@@ -56,7 +58,7 @@ class NerfrlEnvFn:
 
 def filtered(env: gym.Env, keys: tuple[str, ...]) -> gym.Env:
     """Keep only `keys` of the dict observation (less pickling between processes), Monitor it."""
-    return Monitor(gym.wrappers.FilterObservation(env, list(keys)))
+    return EpisodeMonitor(gym.wrappers.FilterObservation(env, list(keys)))
 
 
 def make_vec_env(env_fn: EnvFn, n_envs: int, start_method: str = "forkserver") -> VecEnv:
@@ -138,7 +140,10 @@ class TrainResult:
     steps: int
     seconds: float
     train_seconds: float
-    """Time inside PPO.learn minus evaluations (no process start-up, no final checkpoint)."""
+    """Time inside PPO.learn minus evaluations (no process start-up, no final checkpoint), over
+    every attempt of a resumed run."""
+    resumed_from: int = 0
+    """The step a killed attempt's resume point held (0: one uninterrupted attempt)."""
 
     @property
     def steps_per_s(self) -> float:
@@ -150,15 +155,17 @@ class _Progress:
     """A rich progress bar that tests can silence (plain step lines in a log file), plus a line
     per evaluation (above the bar on a terminal), so `nerfrl ppo ... 2> log` shows the curve."""
 
-    def __init__(self, total: int, show: bool) -> None:
+    def __init__(self, total: int, show: bool, start: int = 0) -> None:
         self.show, self.total, self.t0 = show, total, time.perf_counter()
         if show:
             from nerfrl.progress import progress_bar
 
             # in a log: a step line every tenth or minute between the evaluation lines
             self.bar = progress_bar(transient=True)
-            self.task = self.bar.add_task("ppo", total=total)
+            self.task = self.bar.add_task("ppo", total=total, completed=start)
             self.bar.start()
+            if start:
+                self.bar.console.print(f"ppo: resuming at step {start}/{total}", highlight=False)
 
     def update(self, completed: int) -> None:
         if self.show:
@@ -195,17 +202,51 @@ def log_eval(logger: Logger, step: int, summary: Summary) -> None:
 
 class EvalCheckpointCallback(BaseCallback):
     """Evaluates on the fixed seeds every eval_every steps and saves a checkpoint every
-    checkpoint_every steps; every checkpoint carries the evaluation of its own step."""
+    checkpoint_every steps; every checkpoint carries the evaluation of its own step. At every
+    rollout boundary it saves a resume point into `work`."""
 
-    def __init__(self, eval_env: VecEnv, s: TrainSettings, ckpt_dir: Path, bar: _Progress) -> None:
+    def __init__(
+        self,
+        eval_env: VecEnv,
+        s: TrainSettings,
+        work: Path,
+        bar: _Progress,
+        progress: dict[str, Any] | None = None,
+    ) -> None:
         super().__init__()
-        self.eval_env, self.s, self.ckpt_dir, self.bar = eval_env, s, ckpt_dir, bar
+        self.eval_env, self.s, self.work, self.bar = eval_env, s, work, bar
+        self.ckpt_dir = work / "checkpoints"
         self.curve: list[CurvePoint] = []
         self.checkpoints: list[Checkpoint] = []
         self.train_episodes = 0
-        self.eval_seconds = 0.0
         self.next_eval = s.eval_every
         self.next_ckpt = s.checkpoint_every
+        self.seconds_before = 0.0
+        """Training seconds (evaluations excluded) of the killed attempts this run resumes."""
+        self.resumed_from = 0
+        if progress is not None:
+            self.curve = [CurvePoint(**p) for p in progress["curve"]]
+            self.checkpoints = [Checkpoint(**c) for c in progress["checkpoints"]]
+            self.train_episodes, self.next_eval = progress["train_episodes"], progress["next_eval"]
+            self.next_ckpt, self.seconds_before = progress["next_ckpt"], progress["seconds"]
+            self.resumed_from = progress["num_timesteps"]
+        self.eval_seconds = 0.0
+        self.t_start = time.perf_counter()
+
+    def train_seconds(self) -> float:
+        """Seconds of rollouts and updates so far, over every attempt."""
+        return self.seconds_before + time.perf_counter() - self.t_start - self.eval_seconds
+
+    def progress(self) -> dict[str, Any]:
+        return {
+            "num_timesteps": self.num_timesteps,
+            "curve": [asdict(p) for p in self.curve],
+            "checkpoints": [asdict(c) for c in self.checkpoints],
+            "train_episodes": self.train_episodes,
+            "next_eval": self.next_eval,
+            "next_ckpt": self.next_ckpt,
+            "seconds": self.train_seconds(),
+        }
 
     def evaluate(self) -> CurvePoint:
         if self.curve and self.curve[-1].step == self.num_timesteps:
@@ -239,7 +280,13 @@ class EvalCheckpointCallback(BaseCallback):
         self.checkpoints.append(Checkpoint(self.num_timesteps, path.name, point.success_rate))
 
     def _on_training_start(self) -> None:
-        self.evaluate()
+        self.t_start = time.perf_counter()
+        if not self.resumed_from:
+            self.evaluate()
+
+    def _on_rollout_start(self) -> None:
+        if self.num_timesteps:
+            ResumePoint.of(self.model, self.progress()).write(self.work, self.s.steps)
 
     def _on_step(self) -> bool:
         self.train_episodes += int(np.sum(self.locals["dones"]))
@@ -281,37 +328,48 @@ def train(
     progress: bool = True,
 ) -> TrainResult:
     """PPO on features; writes checkpoints/ and TensorBoard event files (tensorboard/), and
-    returns the learning curve."""
+    returns the learning curve. A resume point in out_dir (a killed run's) is gone on from."""
     t0 = time.perf_counter()
-    ckpt_dir = out_dir / "checkpoints"
-    ckpt_dir.mkdir(parents=True, exist_ok=True)
+    point = ResumePoint.read(out_dir)
+    if point is None:
+        clear_attempt(out_dir)
+    (out_dir / "checkpoints").mkdir(parents=True, exist_ok=True)
     venv = featurized_vec_env(env_fn, featurizer, n_envs)
     eval_env = featurized_vec_env(env_fn, featurizer, n_envs)
-    bar = _Progress(s.steps, progress)
     logger = tensorboard_logger(out_dir)
+    bar = _Progress(s.steps, progress, 0 if point is None else point.progress["num_timesteps"])
     try:
         with one_torch_thread():
-            model = PPO(
-                "MlpPolicy",
-                venv,
-                n_steps=s.n_steps,
-                batch_size=s.batch_size,
-                n_epochs=s.n_epochs,
-                learning_rate=s.learning_rate,
-                ent_coef=s.ent_coef,
-                gamma=s.gamma,
-                gae_lambda=s.gae_lambda,
-                seed=s.seed,
-                device="cpu",
-                verbose=0,
-            )
+            if point is None:
+                model = PPO(
+                    "MlpPolicy",
+                    venv,
+                    n_steps=s.n_steps,
+                    batch_size=s.batch_size,
+                    n_epochs=s.n_epochs,
+                    learning_rate=s.learning_rate,
+                    ent_coef=s.ent_coef,
+                    gamma=s.gamma,
+                    gae_lambda=s.gae_lambda,
+                    seed=s.seed,
+                    device="cpu",
+                    verbose=0,
+                )
+                venv.seed(TRAIN_SEED_STRIDE * s.seed)
+            else:
+                model = point.restore(venv)
             model.set_logger(logger)
-            venv.seed(TRAIN_SEED_STRIDE * s.seed)
-            callback = EvalCheckpointCallback(eval_env, s, ckpt_dir, bar)
-            t_learn = time.perf_counter()
-            model.learn(total_timesteps=s.steps, callback=callback)
-            learn_seconds = time.perf_counter() - t_learn - callback.eval_seconds
+            callback = EvalCheckpointCallback(
+                eval_env, s, out_dir, bar, None if point is None else point.progress
+            )
+            model.learn(
+                total_timesteps=s.steps - model.num_timesteps,
+                callback=callback,
+                reset_num_timesteps=point is None,
+            )
+            learn_seconds = callback.train_seconds()
             callback.checkpoint()
+        discard(out_dir)
     finally:
         logger.close()  # the event files are complete before the store hashes them
         bar.close()
@@ -319,8 +377,20 @@ def train(
         eval_env.close()
     seconds = time.perf_counter() - t0
     return TrainResult(
-        callback.curve, callback.checkpoints, int(model.num_timesteps), seconds, learn_seconds
+        callback.curve,
+        callback.checkpoints,
+        int(model.num_timesteps),
+        seconds,
+        learn_seconds,
+        callback.resumed_from,
     )
+
+
+def clear_attempt(out_dir: Path) -> None:
+    """What a killed attempt wrote before its first resume point (event files, checkpoints):
+    a run that starts over starts from an empty folder."""
+    for name in (TENSORBOARD, "checkpoints"):
+        shutil.rmtree(out_dir / name, ignore_errors=True)
 
 
 def random_curve(
@@ -329,6 +399,7 @@ def random_curve(
     """The reference curve of uniform random actions, evaluated at the same points as training
     (its eval scalars go to TensorBoard event files as a trained run's do)."""
     t0 = time.perf_counter()
+    clear_attempt(out_dir)
     eval_env = EncodingVecEnv(make_vec_env(env_fn, n_envs), featurizer)
     logger = tensorboard_logger(out_dir)
     steps = sorted({*range(0, s.steps, s.eval_every), s.steps})

@@ -5,6 +5,9 @@ at every evaluation point), checkpoints/step_*.zip, checkpoints.json (step, file
 ppo.json (rl.policy.PolicyInfo: config, method label, encoder names and spec, feature dim),
 tensorboard/events.out.tfevents.* (SB3's rollout/ and train/ scalars and eval/ success with its
 95% interval and return, written while it runs; `nerfrl board` shows them).
+
+Resumable: a killed run's work folder keeps its last resume point (nerfrl.rl.resume), and
+rerunning the same id goes on from there to the result an uninterrupted run gives.
 """
 
 from __future__ import annotations
@@ -23,6 +26,7 @@ VERSION = 3  # 3: the convnet runs NCHW (latents equal to float rounding)
 INPUTS: dict[str, str] = {"encoder": "freeze"}
 """The encoder slot is optional: state runs (cfg.state set) get no inputs."""
 SUMMARY = ("env", "state", "steps", "seed", "shapes")
+RESUMABLE = True
 
 
 @dataclass(frozen=True)
@@ -219,5 +223,6 @@ def run(cfg: Config, inputs: dict[str, Path], out_dir: Path) -> dict[str, float 
         "steps": result.steps,
         "steps_per_s": round(result.steps_per_s, 2),
         "seconds": round(result.seconds, 2),
+        "resumed_from": result.resumed_from,
         "method": label,
     }
