@@ -99,6 +99,9 @@ def test_a_resumed_run_prices_by_its_last_attempt_and_a_resume_point_by_what_is_
 ) -> None:
     import json
 
+    from rich.console import Console
+
+    from nerfrl.experiment import plan_table
     from nerfrl.stages import split_params
     from nerfrl.store import RESUME_STATUS
 
@@ -114,3 +117,6 @@ def test_a_resumed_run_prices_by_its_last_attempt_and_a_resume_point_by_what_is_
     (work / RESUME_STATUS).write_text(json.dumps({"step": 384, "of": 512}))
     assert store.resume_status(todo.id) == {"step": 384, "of": 512}
     assert work_of(todo, Meter(store=store)) == Work(serial=32.0)  # 0.25 s a step, 128 left
+    console = Console(width=200, record=True)
+    console.print(plan_table(long, store))
+    assert "resumes at 384" in console.export_text()  # the plan says so before it runs
