@@ -7,7 +7,7 @@ The chain (what a reader needs to see in one place):
   SubprocVecEnv([env_fn] * n_envs)   (DummyVecEnv for n_envs = 1)
   EncodingVecEnv(venv, featurizer)                                   batched encode, main process
   PPO("MlpPolicy", ...) with stable-baselines3 defaults (the paper changes none)
-A run killed at any moment resumes from its last rollout boundary saved (nerfrl.rl.resume).
+A run killed at any moment resumes from the last rollout boundary it saved (nerfrl.rl.resume).
 """
 
 from __future__ import annotations
