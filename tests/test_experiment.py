@@ -501,3 +501,37 @@ def test_a_node_built_by_another_run_meanwhile_is_taken_as_reused(tmp_path: Path
     execute(plan, store, on_done=on_done)
     assert (other.id, True) in done and (other.id, False) not in done
     assert all(store.find(n.stage, n.id) for n in plan.nodes)
+
+
+def test_a_failed_job_skips_what_needs_it_and_the_rest_runs_on(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """A study of many hours must not stop at one failed run: its dependents are skipped, the
+    other rows finish, and the run ends with an error naming the failure."""
+    import importlib
+
+    ex = importlib.import_module("nerfrl.experiment.execute")  # the module, not its function
+    store = Store(tmp_path / "store")
+    (tmp_path / "store").mkdir()
+    plan = load_plan(_write(tmp_path, STATE_ONLY))
+    bad = next(n for n in plan.nodes if n.method == "keypoints")
+    real = ex._run_subprocess
+
+    def run(job: Job, *payload: object) -> str:
+        if job.node.id == bad.id:
+            raise RuntimeError(f"ppo {bad.label} failed: boom")
+        return real(job, *payload)
+
+    monkeypatch.setattr(ex, "_run_subprocess", run)
+    failed: list[str] = []
+    done: list[str] = []
+    with pytest.raises(RuntimeError, match="boom"):
+        ex.execute(
+            plan,
+            store,
+            jobs=2,
+            on_done=lambda n, _: done.append(n.stage + " " + n.method),
+            on_failed=lambda n, why: failed.append(n.id),
+        )
+    assert failed == [bad.id] and done == ["ppo random"]  # compare needs keypoints: skipped
+    assert store.find("compare", next(n for n in plan.nodes if n.stage == "compare").id) is None

@@ -562,6 +562,16 @@ def _execute(
                         markup=False,
                     )
 
+        def on_failed(node: experiment.Node, why: str) -> None:
+            if node.id in shown:
+                bar.remove_task(shown.pop(node.id))
+            bar.console.print(
+                f"failed {node.stage} {node.label} ({node.id[:12]}): {why}; what needs it is "
+                "skipped, the rest runs on",
+                highlight=False,
+                markup=False,
+            )
+
         experiment.execute(
             plan,
             store,
@@ -571,6 +581,7 @@ def _execute(
             on_done=on_done,
             on_status=on_status,
             pin=pin,
+            on_failed=on_failed,
         )
 
 

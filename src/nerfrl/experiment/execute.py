@@ -116,6 +116,12 @@ def _run_subprocess(
 
 StatusFn = Callable[[list[Job]], None]
 DoneFn = Callable[[Node, bool], None]
+FailedFn = Callable[[Node, str], None]
+
+
+def depends_on(node: Node, ids: Collection[str]) -> bool:
+    """Whether `node` descends from any of the nodes `ids` names."""
+    return any(i.id in ids or depends_on(i, ids) for i in node.inputs.values())
 
 
 def cores_for(jobs: int) -> list[int]:
@@ -138,10 +144,13 @@ def execute(
     on_done: DoneFn | None = None,
     on_status: StatusFn | None = None,
     pin: bool = False,
+    on_failed: FailedFn | None = None,
 ) -> None:
     """Run every node the store lacks, parents before children. With jobs > 1, `on_status`
     gets the running jobs every STATUS_SECONDS and whenever one starts or ends; with `pin`,
-    each job runs on a core of its own (a benchmark's lanes: no two runs share a core)."""
+    each job runs on a core of its own (a benchmark's lanes: no two runs share a core). Run so
+    (jobs in processes), a failed job skips the nodes that need it and the others run on
+    (`on_failed` hears of it at once); the run then raises, naming every failure."""
     todo = [n for n in plan.nodes if store.find(n.stage, n.id) is None]
     for n in plan.nodes:
         if n not in todo and on_done:
@@ -150,7 +159,7 @@ def execute(
         _execute_ray(todo, store, address, on_done)
     elif executor == "local":
         cores = cores_for(jobs) if pin else None
-        _execute_local(todo, store, jobs, on_done, on_status, cores)
+        _execute_local(todo, store, jobs, on_done, on_status, cores, on_failed)
     else:
         raise ConfigError(f"unknown executor {executor!r}; valid: local, ray")
 
@@ -177,6 +186,7 @@ def _execute_local(
     on_done: DoneFn | None,
     on_status: StatusFn | None = None,
     cores: list[int] | None = None,
+    on_failed: FailedFn | None = None,
 ) -> None:
     def built_elsewhere(pending: dict[str, Node]) -> None:
         """Drop the nodes another process has built meanwhile: their children are ready."""
@@ -199,6 +209,7 @@ def _execute_local(
         return
     running: dict[Future[str], Job] = {}
     free = list(cores) if cores is not None else []
+    failed: dict[str, str] = {}
     with ThreadPoolExecutor(max_workers=jobs) as pool:
         while pending or running:
             built_elsewhere(pending)
@@ -208,8 +219,10 @@ def _execute_local(
                 del pending[n.id]
                 job = Job(n, free.pop(0) if cores is not None else None)
                 running[pool.submit(_run_subprocess, job, *_payload(n, store))] = job
-            if not running:
+            if not running and pending:
                 raise RuntimeError("plan has a cycle")  # cannot happen: nodes are topological
+            if not running:
+                break
             if on_status:
                 on_status(list(running.values()))
             finished, _ = wait(running, timeout=STATUS_SECONDS, return_when=FIRST_COMPLETED)
@@ -217,9 +230,19 @@ def _execute_local(
                 job = running.pop(fut)
                 if job.core is not None:
                     free.append(job.core)
-                fut.result()
+                try:
+                    fut.result()
+                except RuntimeError as e:  # its process failed: skip what needs it, run the rest
+                    failed[job.node.id] = str(e)
+                    for n in [n for n in pending.values() if depends_on(n, failed)]:
+                        del pending[n.id]
+                    if on_failed:
+                        on_failed(job.node, str(e))
+                    continue
                 if on_done:
                     on_done(job.node, False)
+    if failed:
+        raise RuntimeError("; ".join(failed.values()))
 
 
 def _execute_ray(
