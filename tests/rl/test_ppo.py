@@ -113,6 +113,16 @@ def test_a_killed_run_resumes_to_the_uninterrupted_result(
             assert torch.equal(x, y), f"{k} at step {c.step}"
 
 
+def test_an_unreadable_resume_point_starts_the_run_over(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    (tmp_path / RESUME_FILE).write_bytes(b"written by another version")
+    fn = partial(make_tiny, ("keypoints",))
+    res = train(fn, StateFeatures("keypoints", 6), TINY, tmp_path, n_envs=1, progress=False)
+    assert res.resumed_from == 0 and [p.step for p in res.curve] == [0, 64, 128]
+    assert "cannot resume" in capsys.readouterr().err and not (tmp_path / RESUME_FILE).exists()
+
+
 def test_random_curve_and_best_checkpoint(tmp_path: Path) -> None:
     fn = partial(make_tiny, ("state",))
     res = random_curve(fn, StateFeatures("state", 4), TINY, tmp_path, n_envs=2)

@@ -15,6 +15,7 @@ import json
 import os
 import pickle
 import random
+import sys
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -89,8 +90,20 @@ class ResumePoint:
 
     @staticmethod
     def read(work: Path) -> ResumePoint | None:
+        """The point in `work`; None where there is none, or one this code cannot read (written
+        by another version of it): the run then starts over, and says so."""
         path = work / RESUME_FILE
-        return pickle.loads(path.read_bytes()) if path.is_file() else None
+        if not path.is_file():
+            return None
+        try:
+            point = pickle.loads(path.read_bytes())
+        except Exception as e:  # noqa: BLE001 - any unreadable point means: start over
+            point = e
+        if not isinstance(point, ResumePoint):
+            why = f"{point!r:.80}"
+            print(f"ppo: cannot resume from {RESUME_FILE} ({why}); starting over", file=sys.stderr)
+            return None
+        return point
 
     def restore(self, venv: VecEnv) -> PPO:
         """The model over `venv` (fresh workers), its envs and generators where they were."""
