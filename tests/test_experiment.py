@@ -503,8 +503,9 @@ def test_a_node_built_by_another_run_meanwhile_is_taken_as_reused(tmp_path: Path
     assert all(store.find(n.stage, n.id) for n in plan.nodes)
 
 
+@pytest.mark.parametrize("jobs", [1, 2])
 def test_a_failed_job_skips_what_needs_it_and_the_rest_runs_on(
-    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch, jobs: int
 ) -> None:
     """A study of many hours must not stop at one failed run: its dependents are skipped, the
     other rows finish, and the run ends with an error naming the failure."""
@@ -515,21 +516,27 @@ def test_a_failed_job_skips_what_needs_it_and_the_rest_runs_on(
     (tmp_path / "store").mkdir()
     plan = load_plan(_write(tmp_path, STATE_ONLY))
     bad = next(n for n in plan.nodes if n.method == "keypoints")
-    real = ex._run_subprocess
+    real_sub, real_node = ex._run_subprocess, ex.run_node
 
-    def run(job: Job, *payload: object) -> str:
+    def run(job: Job, *payload: object) -> str:  # jobs in processes
         if job.node.id == bad.id:
             raise RuntimeError(f"ppo {bad.label} failed: boom")
-        return real(job, *payload)
+        return real_sub(job, *payload)
+
+    def run_node(store_root: str, stage: str, params: dict, *rest: object) -> str:  # in-process
+        if stage == "ppo" and params.get("state") == "keypoints":
+            raise RuntimeError("boom")
+        return real_node(store_root, stage, params, *rest)
 
     monkeypatch.setattr(ex, "_run_subprocess", run)
+    monkeypatch.setattr(ex, "run_node", run_node)
     failed: list[str] = []
     done: list[str] = []
     with pytest.raises(RuntimeError, match="boom"):
         ex.execute(
             plan,
             store,
-            jobs=2,
+            jobs=jobs,
             on_done=lambda n, _: done.append(n.stage + " " + n.method),
             on_failed=lambda n, why: failed.append(n.id),
         )

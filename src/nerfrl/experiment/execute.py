@@ -16,6 +16,7 @@ from pathlib import Path
 from typing import Any
 
 from nerfrl import stages
+from nerfrl.errors import UserError
 from nerfrl.experiment.plan import Node, Plan
 from nerfrl.stages import ConfigError, split_params
 from nerfrl.store import Store
@@ -148,9 +149,9 @@ def execute(
 ) -> None:
     """Run every node the store lacks, parents before children. With jobs > 1, `on_status`
     gets the running jobs every STATUS_SECONDS and whenever one starts or ends; with `pin`,
-    each job runs on a core of its own (a benchmark's lanes: no two runs share a core). Run so
-    (jobs in processes), a failed job skips the nodes that need it and the others run on
-    (`on_failed` hears of it at once); the run then raises, naming every failure."""
+    each job runs on a core of its own (a benchmark's lanes: no two runs share a core). A failed
+    node skips the nodes that need it and the others run on (`on_failed` hears of it at once);
+    the run then raises: the first error itself in-process, else one naming every failure."""
     todo = [n for n in plan.nodes if store.find(n.stage, n.id) is None]
     for n in plan.nodes:
         if n not in todo and on_done:
@@ -196,20 +197,39 @@ def _execute_local(
                 on_done(n, True)
 
     pending = {n.id: n for n in todo}
+    failed: dict[str, str] = {}
+
+    def fail(node: Node, why: str) -> None:
+        """Skip what needs `node`, run the rest."""
+        failed[node.id] = why
+        for n in [n for n in pending.values() if depends_on(n, failed)]:
+            del pending[n.id]
+        if on_failed:
+            on_failed(node, why)
+
     if jobs <= 1 and cores is None:
+        first: Exception | None = None
         while pending:
             built_elsewhere(pending)
             if not pending:
                 break
             n = ready_in_order(list(pending.values()), store)[0]
             del pending[n.id]
-            run_node(*_payload(n, store))
+            try:
+                run_node(*_payload(n, store))
+            except UserError:
+                raise  # the user's to fix (a node's own check): nothing more is built
+            except Exception as e:  # a bug: kept whole for --debug, raised at the end
+                first = first or e
+                fail(n, f"{type(e).__name__}: {e}")
+                continue
             if on_done:
                 on_done(n, False)
+        if first is not None:
+            raise first
         return
     running: dict[Future[str], Job] = {}
     free = list(cores) if cores is not None else []
-    failed: dict[str, str] = {}
     with ThreadPoolExecutor(max_workers=jobs) as pool:
         while pending or running:
             built_elsewhere(pending)
@@ -232,12 +252,8 @@ def _execute_local(
                     free.append(job.core)
                 try:
                     fut.result()
-                except RuntimeError as e:  # its process failed: skip what needs it, run the rest
-                    failed[job.node.id] = str(e)
-                    for n in [n for n in pending.values() if depends_on(n, failed)]:
-                        del pending[n.id]
-                    if on_failed:
-                        on_failed(job.node, str(e))
+                except RuntimeError as e:  # its process failed
+                    fail(job.node, str(e))
                     continue
                 if on_done:
                     on_done(job.node, False)
