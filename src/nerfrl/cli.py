@@ -23,7 +23,7 @@ from nerfrl import stages
 from nerfrl.errors import UserError, parse_res
 from nerfrl.flags import with_config_flags
 from nerfrl.stages import DEFAULT_PRESET, ConfigError, Stage
-from nerfrl.store import Artifact, Store, StoreError, dir_size, open_store
+from nerfrl.store import RESUME_SUFFIX, Artifact, Store, StoreError, dir_size, open_store
 
 app = typer.Typer(
     help="Reinforcement learning with NeRF-supervised state representations.",
@@ -711,9 +711,10 @@ def gc(
     store = _store(writable=not dry_run)
     dead = store.leftovers()
     if not all_:
-        for d in (d for d in dead if d.name.endswith("-resume")):
+        kept = [d for d in dead if d.name.endswith(RESUME_SUFFIX)]
+        for d in kept:
             out.print(f"kept {d.relative_to(store.root)}: the next run of its id resumes it")
-        dead = [d for d in dead if not d.name.endswith("-resume")]
+        dead = [d for d in dead if d not in kept]
     for d in dead:
         out.print(("would remove " if dry_run else "removed ") + str(d.relative_to(store.root)))
         if not dry_run:

@@ -38,6 +38,8 @@ STORE_ENV = "NERFRL_STORE"
 DEFAULT_ROOT = Path("artifacts")
 MANIFEST = "manifest.json"
 MIN_PREFIX = 6
+RESUME_SUFFIX = "-resume"
+"""A resumable build's work folder is ``.tmp/<id>-resume`` (`resume_folder`)."""
 RESUME_STATUS = "resume.json"
 """In a resumable work folder: how far the killed build got, {"step": n, "of": total}."""
 _HEX = set("0123456789abcdef")
@@ -288,7 +290,8 @@ class Store:
             if (done := self.find(stage, id)) is not None:
                 return BuildResult(done, True)
             self.tmp.mkdir(parents=True, exist_ok=True)
-            work = self.tmp / (f"{id}-resume" if resumable else f"{id}-{secrets.token_hex(4)}")
+            fresh = self.tmp / f"{id}-{secrets.token_hex(4)}"
+            work = self.resume_folder(id) if resumable else fresh
             work.mkdir(exist_ok=resumable)
             (work / ".owner").write_text(
                 canonical_json({"pid": os.getpid(), "host": socket.gethostname()})
@@ -357,9 +360,13 @@ class Store:
         os.rename(artifact.path, doomed)
         shutil.rmtree(doomed)
 
+    def resume_folder(self, id: str) -> Path:
+        """The work folder of a resumable build of `id`, which outlives a killed build."""
+        return self.tmp / f"{id}{RESUME_SUFFIX}"
+
     def resume_status(self, id: str) -> dict[str, int] | None:
         """How far a killed resumable build of `id` got (its work folder's RESUME_STATUS)."""
-        path = self.tmp / f"{id}-resume" / RESUME_STATUS
+        path = self.resume_folder(id) / RESUME_STATUS
         try:
             return {k: int(v) for k, v in json.loads(path.read_text()).items()}
         except (OSError, ValueError, AttributeError):
