@@ -414,8 +414,9 @@ def work_of(node: Node, meter: Meter) -> Work:
         return Work(start)
     ppo = node if stage == "ppo" else node.inputs["policy"]
     p = ppo.cfg
-    left = meter.left(node) if stage == "ppo" and p.state != "random" else 1.0
-    if stage == "ppo" and p.state != "random" and (per := meter.past(node)) is not None:
+    trains = stage == "ppo" and p.state != "random"  # what a resume point can cut short
+    left = meter.left(node) if trains else 1.0
+    if trains and (per := meter.past(node)) is not None:
         meter.priced += 1
         return Work(serial=per * p.steps * left)
     pre = _pretrain_of(ppo)

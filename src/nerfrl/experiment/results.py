@@ -57,17 +57,13 @@ def plan_table(plan: Plan, store: Store) -> Any:
     for col in ("stage", "id", "what", "status"):
         table.add_column(col)
     for n in plan.nodes:
-        left = None if done[n.id] else store.resume_status(n.id)
-        table.add_row(
-            n.stage,
-            n.id[:12],
-            n.label,
-            "[green]reused[/green]"
-            if done[n.id]
-            else f"[yellow]resumes at {left['step']:,}[/yellow]"
-            if left
-            else "[yellow]to run[/yellow]",
-        )
+        if done[n.id]:
+            status = "[green]reused[/green]"
+        elif left := store.resume_status(n.id):
+            status = f"[yellow]resumes at {left['step']:,}[/yellow]"
+        else:
+            status = "[yellow]to run[/yellow]"
+        table.add_row(n.stage, n.id[:12], n.label, status)
     return table
 
 
